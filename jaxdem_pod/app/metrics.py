@@ -1,0 +1,107 @@
+"""Error and comparison measures between full-order, reduced-order and reference results."""
+from __future__ import annotations
+
+import numpy as np
+
+
+def rmse_percent(u_full, u_rom) -> float:
+    """Relative RMSE of a reduced solution, paper Eq. 24, in percent.
+
+    RMSE = 100 sqrt( (1/p) sum_t |u_full(t) - u_rom(t)|^2 / |u_full(t)|^2 ), with |.| the
+    Euclidean norm of the whole displacement vector at step t, summed over the p steps at
+    which u_full(t) is not zero (the undeformed initial state has no relative error).
+
+    Args:
+        u_full, u_rom: displacements, m, [steps, D] or [steps, N, 3] (same shape).
+    """
+    full, rom = _rows(u_full), _rows(u_rom)
+    if full.shape != rom.shape:
+        raise ValueError(f"shapes differ: {np.shape(u_full)} vs {np.shape(u_rom)}")
+    norm_full = np.linalg.norm(full, axis=1)
+    keep = norm_full != 0
+    if not keep.any():
+        raise ValueError("u_full is zero at every step; Eq. 24 is undefined")
+    ratio = np.linalg.norm(full[keep] - rom[keep], axis=1) / norm_full[keep]
+    return float(100.0 * np.sqrt(np.mean(ratio**2)))
+
+
+def _rows(u) -> np.ndarray:
+    u = np.asarray(u, dtype=float)
+    return u.reshape(u.shape[0], -1)
+
+
+def relative_l2(a, b) -> float:
+    """|a - b| / |b| over all entries (b is the reference)."""
+    a, b = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
+    norm_b = np.linalg.norm(b)
+    if norm_b == 0:
+        raise ValueError("reference b is zero")
+    return float(np.linalg.norm(a - b) / norm_b)
+
+
+def band_power(signal, dt: float, f_min: float) -> float:
+    """Power of a 1-D signal at frequencies strictly above ``f_min``.
+
+    The sum of |FFT|^2 over the one-sided spectrum (numpy's rfft, no window, mean kept),
+    scaled by Parseval so that the whole spectrum gives sum_n x_n^2: bins other than DC and
+    Nyquist count twice, all are divided by the length. Units: signal units squared.
+
+    Args:
+        signal: samples x_n, [n].
+        dt: sample spacing, s.
+        f_min: lower edge of the band, Hz.
+    """
+    x = np.asarray(signal, dtype=float)
+    if x.ndim != 1:
+        raise ValueError(f"signal must be 1-D, got shape {x.shape}")
+    spectrum = np.abs(np.fft.rfft(x)) ** 2
+    freq = np.fft.rfftfreq(x.size, dt)
+    weight = np.full(freq.size, 2.0)
+    weight[0] = 1.0
+    if x.size % 2 == 0:
+        weight[-1] = 1.0
+    band = freq > f_min
+    return float(np.sum(weight[band] * spectrum[band]) / x.size)
+
+
+def high_frequency_ratio(sig_a, sig_b, dt: float, f_min: float) -> float:
+    """band_power(sig_a) / band_power(sig_b) above ``f_min`` Hz: how much of b's high-frequency
+    content a keeps (e.g. a reduced or damped run against the undamped full-order one)."""
+    power_b = band_power(sig_b, dt, f_min)
+    if power_b == 0:
+        raise ValueError(f"sig_b has no power above {f_min} Hz")
+    return band_power(sig_a, dt, f_min) / power_b
+
+
+def peak_stress(stress, strain) -> tuple[float, float]:
+    """(stress of largest magnitude, with its sign, Pa; the strain there)."""
+    stress, strain = np.asarray(stress, dtype=float), np.asarray(strain, dtype=float)
+    if stress.shape != strain.shape or stress.ndim != 1 or stress.size == 0:
+        raise ValueError(f"need equal-length 1-D arrays, got {stress.shape} and {strain.shape}")
+    i = int(np.argmax(np.abs(stress)))
+    return float(stress[i]), float(strain[i])
+
+
+def curve_l2_error(strain_a, stress_a, strain_b, stress_b) -> float:
+    """Relative L2 error of stress-strain curve a against reference curve b.
+
+    Curve a is interpolated linearly onto b's strain points; only b's points inside a's
+    strain range count, so a curve that stops early is compared where it exists. Strains
+    must be monotonic (tension or compression, either direction).
+    """
+    xa, ya = _monotonic_increasing(strain_a, stress_a)
+    xb, yb = (np.asarray(v, dtype=float) for v in (strain_b, stress_b))
+    inside = (xb >= xa[0]) & (xb <= xa[-1])
+    if not inside.any():
+        raise ValueError("the strain ranges of the two curves do not overlap")
+    return relative_l2(np.interp(xb[inside], xa, ya), yb[inside])
+
+
+def _monotonic_increasing(x, y) -> tuple[np.ndarray, np.ndarray]:
+    x, y = np.asarray(x, dtype=float), np.asarray(y, dtype=float)
+    step = np.diff(x)
+    if np.all(step <= 0):
+        return x[::-1], y[::-1]
+    if not np.all(step >= 0):
+        raise ValueError("strain must be monotonic")
+    return x, y

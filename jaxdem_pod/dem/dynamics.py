@@ -1,0 +1,360 @@
+"""One explicit leapfrog integrator over generalised coordinates, run as a chunked `lax.scan`.
+
+    qdot(n+1/2) = qdot(n-1/2) + dt M_q^-1 f_q(u(q(n), t_n))        (paper Eqs. 2-4; reduced: Eqs. 20-22)
+    q(n+1)      = q(n) + dt qdot(n+1/2)
+
+A coordinate map says how q becomes displacements u [3N] and how forces become f_q: `FullMap`
+(q = u on the free DOFs, M_q = diag(m)) or `reduced.rom.ReducedMap` (u_f = u_ref + Phi q,
+M_q = Phi^T M Phi). Prescribed DOFs are never part of q: they follow the loads exactly in both.
+Everything else (the CPM force, loads, damping, recorders, the scan) is shared.
+
+Units: SI throughout (m, s, kg, N, J). DOF k of the flat vectors is axis k % 3 of sphere k // 3.
+"""
+from __future__ import annotations
+
+import dataclasses
+import functools
+import time as _time
+from typing import Callable
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ..pytree import pytree_dataclass, static_field
+from . import cpm
+from .loads import PrescribedMotion
+
+
+@pytree_dataclass
+class Model:
+    """Full-order DEM model. x0 [N, 3] (m), volumes [N] (m^3), dt the base time step (s),
+    damping the YADE local-damping coefficient lambda (paper Eq. 23)."""
+
+    x0: jax.Array
+    radii: jax.Array
+    volumes: jax.Array
+    material: cpm.CpmMaterial
+    law: cpm.LawOptions
+    bonds: cpm.Slots
+    contacts: cpm.Slots
+    loads: PrescribedMotion
+    dt: float
+    damping: float
+
+    @property
+    def n_spheres(self) -> int:
+        return int(self.x0.shape[0])
+
+    @property
+    def free(self):
+        return ~self.loads.prescribed
+
+    def dof_masses(self):
+        """Mass of each DOF [3N] (kg): rho (4/3) pi r^3, repeated over the three axes."""
+        return jnp.repeat(self.material.density * self.volumes, 3)
+
+
+@pytree_dataclass
+class State:
+    """Integrator state at step n: coordinates q(n), velocities qdot(n-1/2), slot histories, and
+    n, the step counter in units of the model's base dt (so reduced runs with dt = k dt_base land
+    on full-order times)."""
+
+    q: jax.Array
+    qdot: jax.Array
+    bonds: cpm.SlotHistory
+    contacts: cpm.SlotHistory
+    n: jax.Array
+
+
+@pytree_dataclass
+class FullMap:
+    """Full order: q = u on all 3N DOFs (prescribed entries are carried but never used)."""
+
+    mass: jax.Array  # [3N]
+    free: jax.Array  # [3N] bool
+
+    def displacement(self, q):
+        return q
+
+    def velocity(self, qdot):
+        return qdot
+
+    def rows(self, q, dofs):
+        return q[dofs]
+
+    def project(self, f):
+        return jnp.where(self.free, f, 0.0)
+
+    def accelerate(self, fq):
+        return fq / self.mass
+
+    def kinetic_energy(self, qdot):
+        """0.5 qdot^T M qdot over the free DOFs (J)."""
+        return 0.5 * jnp.sum(jnp.where(self.free, self.mass * qdot * qdot, 0.0))
+
+    def coordinates(self, u):
+        return jnp.where(self.free, u, 0.0)
+
+
+def full_map(model: Model) -> FullMap:
+    return FullMap(mass=model.dof_masses(), free=model.free)
+
+
+@pytree_dataclass
+class Recorder:
+    """What the scan records. probe_dofs: [P, 3] DOF indices of the probe spheres; groups: [G, N]
+    0/1 weights of sphere groups whose received bond force is recorded (reactions, N);
+    field_stride: displacement fields are kept every field_stride steps."""
+
+    probe_dofs: jax.Array
+    groups: jax.Array
+    field_stride: int = static_field(default=10)
+    energy: bool = static_field(default=True)
+
+
+def make_recorder(n_spheres: int, probes=(), groups=(), field_stride: int = 10, energy: bool = True) -> Recorder:
+    probes = np.asarray(probes, np.int64).reshape(-1)
+    w = np.zeros((len(groups), n_spheres))
+    for g, members in enumerate(groups):
+        w[g, np.asarray(members, np.int64)] = 1.0
+    if field_stride < 1:
+        raise ValueError(f"field_stride: must be >= 1 (got {field_stride})")
+    return Recorder(probe_dofs=jnp.asarray(3 * probes[:, None] + np.arange(3)[None, :], jnp.int32),
+                    groups=jnp.asarray(w), field_stride=int(field_stride), energy=energy)
+
+
+def contact_constants(model: Model) -> cpm.ContactConstants:
+    return cpm.mix_materials(model.material)
+
+
+def _slot_force(model, const, slots, hist, u3, v3, dt, step):
+    w = u3[slots.j] - u3[slots.i]
+    dv = v3[slots.j] - v3[slots.i]
+    out, hist = cpm.cpm_law(const, model.law, model.material, slots, hist, w, dv, dt, 1.0, step)
+    return out, hist
+
+
+def _assemble(n, slots_list, outs):
+    """Sum slot forces onto spheres: +F on i, -F on j (cpm-law 4.14)."""
+    idx = jnp.concatenate([jnp.concatenate([s.i, s.j]) for s in slots_list])
+    val = jnp.concatenate([jnp.concatenate([o.force, -o.force]) for o in outs])
+    return jax.ops.segment_sum(val, idx, num_segments=n)
+
+
+def internal_force(model: Model, u, v, dt, bonds: cpm.SlotHistory, contacts: cpm.SlotHistory, step):
+    """Bond and contact forces on every sphere, flattened [3N] (N), with the updated histories.
+
+    u: displacements [3N] (m) at this step; v: velocities [3N] (m/s) of the half step before it.
+    """
+    n = model.n_spheres
+    u3, v3 = u.reshape(n, 3), v.reshape(n, 3)
+    const = contact_constants(model)
+    out_b, bonds = _slot_force(model, const, model.bonds, bonds, u3, v3, dt, step)
+    out_c, contacts = _slot_force(model, const, model.contacts, contacts, u3, v3, dt, step)
+    f = _assemble(n, (model.bonds, model.contacts), (out_b, out_c))
+    return f.reshape(-1), bonds, contacts, (out_b, out_c)
+
+
+def local_damping(a, qdot, dt, damping):
+    """YADE's non-viscous damping per component (paper Eq. 23, cpm-law 8): the acceleration is
+    scaled by (1 - lambda sign(a (v + dt a / 2))) with the on-step velocity estimate."""
+    return a * (1.0 - damping * jnp.sign(a * (qdot + 0.5 * dt * a)))
+
+
+def _prescribed(model: Model, t, dt):
+    """Prescribed displacement, half-step velocity before t, on-step velocity and acceleration [3N]."""
+    lp = model.loads.displacement
+    up, um, uf = lp(t), lp(t - dt), lp(t + dt)
+    return up, (up - um) / dt, (uf - um) / (2 * dt), (uf - 2 * up + um) / (dt * dt)
+
+
+def leapfrog_step(model: Model, cmap, recorder: Recorder, k: int, state: State):
+    """Advance one step of size k * model.dt; returns the new state and this step's records."""
+    dt = k * model.dt
+    t = state.n * model.dt
+    free = model.free
+    up, vp_half, vp_on, ap = _prescribed(model, t, dt)
+    u = jnp.where(free, cmap.displacement(state.q), up)
+    v = jnp.where(free, cmap.velocity(state.qdot), vp_half)
+    f, bonds, contacts, (out_b, out_c) = internal_force(model, u, v, dt, state.bonds, state.contacts, state.n)
+    a = local_damping(cmap.accelerate(cmap.project(f)), state.qdot, dt, model.damping)
+    qdot = state.qdot + dt * a
+    q = state.q + dt * qdot
+
+    rows = recorder.probe_dofs
+    on_step = 0.5 * (state.qdot + qdot)
+    mass = model.dof_masses()
+    ke = cmap.kinetic_energy(on_step) + 0.5 * jnp.sum(jnp.where(free, 0.0, mass * vp_on * vp_on))
+    rec = {
+        "probe_displacement": u[rows],
+        "probe_velocity": jnp.where(free[rows], cmap.rows(on_step, rows), vp_on[rows]),
+        "probe_acceleration": jnp.where(free[rows], cmap.rows(a, rows), ap[rows]),
+        "kinetic_energy": ke,
+        "group_force": recorder.groups @ f.reshape(-1, 3),
+        "damage": jnp.stack([jnp.mean(out_b.omega), jnp.max(out_b.omega),
+                             jnp.sum(out_c.active).astype(jnp.float64)]),
+    }
+    if recorder.energy:
+        const = contact_constants(model)
+        rec["bond_energy"] = (jnp.sum(cpm.slot_elastic_energy(const, model.bonds, bonds, out_b))
+                              + jnp.sum(cpm.slot_elastic_energy(const, model.contacts, contacts, out_c)))
+    return State(q=q, qdot=qdot, bonds=bonds, contacts=contacts, n=state.n + k), rec
+
+
+def _run_blocks(model, cmap, recorder, k, n_blocks, block, state):
+    """n_blocks x block steps; the displacement field is recorded at the start of every block."""
+    step = functools.partial(leapfrog_step, model, cmap, recorder, k)
+
+    def one_block(s, _):
+        u = jnp.where(model.free, cmap.displacement(s.q), model.loads.displacement(s.n * model.dt))
+        s, recs = jax.lax.scan(lambda c, _: step(c), s, None, length=block)
+        return s, (u, recs)
+
+    state, (fields, recs) = jax.lax.scan(one_block, state, None, length=n_blocks)
+    recs = jax.tree.map(lambda a: a.reshape((n_blocks * block,) + a.shape[2:]), recs)
+    return state, fields, recs
+
+
+run_blocks = jax.jit(_run_blocks, static_argnames=("k", "n_blocks", "block"))
+
+
+def initial_state(model: Model, cmap, q0=None, qdot0=None, n0: int = 0) -> State:
+    """State at rest (or at given coordinates q0 and half-step velocities qdot0) at step n0."""
+    from . import cpm as _cpm
+
+    size = cmap.mass.shape[0]
+    q0 = jnp.zeros(size) if q0 is None else jnp.asarray(q0)
+    qdot0 = jnp.zeros(size) if qdot0 is None else jnp.asarray(qdot0)
+    return State(q=q0, qdot=qdot0, bonds=_cpm.bond_history(model.bonds),
+                 contacts=_cpm.empty_history(model.contacts), n=jnp.asarray(n0, jnp.int64))
+
+
+@dataclasses.dataclass
+class Recording:
+    """Host-side records of a run, every step unless stated (numpy, SI)."""
+
+    steps: np.ndarray  # [n] base-dt step index of each record
+    time: np.ndarray  # [n] s
+    probe_displacement: np.ndarray  # [n, P, 3] m
+    probe_velocity: np.ndarray  # [n, P, 3] m/s
+    probe_acceleration: np.ndarray  # [n, P, 3] m/s^2
+    kinetic_energy: np.ndarray  # [n] J
+    group_force: np.ndarray  # [n, G, 3] N
+    damage: np.ndarray  # [n, 3]: mean bond omega, max bond omega, live late contacts
+    bond_energy: np.ndarray | None  # [n] J
+    fields: np.ndarray  # [F, 3N] m
+    field_steps: np.ndarray  # [F]
+
+    @staticmethod
+    def concatenate(parts: list["Recording"]) -> "Recording":
+        def cat(name):
+            vals = [getattr(p, name) for p in parts]
+            return None if vals[0] is None else np.concatenate(vals)
+        return Recording(**{f.name: cat(f.name) for f in dataclasses.fields(Recording)})
+
+
+class SimulationBlowUp(RuntimeError):
+    """The run produced non-finite values or runaway kinetic energy; `recording` holds what was
+    computed up to the last good chunk, `step` the first bad step."""
+
+    def __init__(self, message, step, time, recording):
+        super().__init__(message)
+        self.step, self.time, self.recording = step, time, recording
+
+
+def _first_bad_step(recs, steps, ke_limit):
+    bad = ~np.isfinite(recs["kinetic_energy"]) | ~np.isfinite(recs["probe_displacement"]).all(axis=(1, 2))
+    if ke_limit is not None:
+        bad |= recs["kinetic_energy"] > ke_limit
+    hits = np.flatnonzero(bad)
+    return None if hits.size == 0 else int(steps[hits[0]])
+
+
+def _culprit(state: State, cmap) -> str:
+    qdot = np.asarray(state.qdot)
+    q = np.asarray(state.q)
+    bad = ~np.isfinite(q) | ~np.isfinite(qdot)
+    idx = int(np.flatnonzero(bad)[0]) if bad.any() else int(np.argmax(np.abs(np.nan_to_num(qdot, nan=np.inf))))
+    if isinstance(cmap, FullMap):
+        return f"sphere {idx // 3} (axis {'xyz'[idx % 3]})"
+    return f"mode {idx}"
+
+
+@dataclasses.dataclass
+class ChunkInfo:
+    """Passed to the per-chunk callback (progress bars, checkpoints)."""
+
+    done: int  # steps of this run completed
+    total: int
+    state: State
+    recording: Recording
+    wall_time: float
+    compile_time: float
+
+
+def simulate(model: Model, cmap, state: State, n_steps: int, recorder: Recorder, *, k: int = 1,
+             chunk: int = 200, ke_limit: float | None = None,
+             on_chunk: Callable[[ChunkInfo], None] | None = None,
+             contact_manager=None) -> tuple[State, Recording, dict]:
+    """Run n_steps steps of size k * model.dt from `state`, in chunks of about `chunk` steps.
+
+    Between chunks (never inside the scan): non-finite values or kinetic energy above ke_limit (J)
+    stop the run with SimulationBlowUp carrying the partial recording; `contact_manager` (see
+    `dem.model.ContactManager`) may rebuild the late-contact candidates, which returns a new model
+    and state; `on_chunk` sees progress. Returns the final state, the recording and timings
+    {"wall_time_s", "compile_time_s"} (compilation measured separately from the run).
+    """
+    if n_steps < 1:
+        raise ValueError(f"steps: must be >= 1 (got {n_steps})")
+    s = recorder.field_stride
+    per_chunk = max(1, chunk // s) * s
+    parts: list[Recording] = []
+    done = 0
+    wall = comp = 0.0
+    compiled: dict = {}
+    while done < n_steps:
+        left = n_steps - done
+        if left >= per_chunk:
+            n_blocks, block = per_chunk // s, s
+        elif left >= s:
+            n_blocks, block = left // s, s
+        else:
+            n_blocks, block = 1, left
+        if contact_manager is not None:
+            model, state = contact_manager.before_chunk(model, cmap, state)
+        key = (n_blocks, block, jax.tree.structure(model), tuple(np.shape(l) for l in jax.tree.leaves(model)))
+        if key not in compiled:
+            t0 = _time.perf_counter()
+            compiled[key] = run_blocks.lower(model, cmap, recorder, k, n_blocks, block, state).compile()
+            comp += _time.perf_counter() - t0
+        t0 = _time.perf_counter()
+        n_first = int(state.n)
+        new_state, fields, recs = compiled[key](model, cmap, recorder, state)
+        recs = jax.device_get(recs)
+        fields = np.asarray(fields)
+        wall += _time.perf_counter() - t0
+        m = n_blocks * block
+        steps = n_first + k * np.arange(m)
+        part = Recording(
+            steps=steps, time=steps * float(model.dt),
+            probe_displacement=recs["probe_displacement"], probe_velocity=recs["probe_velocity"],
+            probe_acceleration=recs["probe_acceleration"], kinetic_energy=recs["kinetic_energy"],
+            group_force=recs["group_force"], damage=recs["damage"], bond_energy=recs.get("bond_energy"),
+            fields=fields, field_steps=n_first + k * block * np.arange(n_blocks),
+        )
+        bad = _first_bad_step(recs, steps, ke_limit)
+        if bad is not None:
+            partial = Recording.concatenate(parts) if parts else None
+            raise SimulationBlowUp(
+                f"simulation blew up at step {bad} (t = {bad * float(model.dt):.6e} s): "
+                f"non-finite values or kinetic energy above {ke_limit} J; first offending {_culprit(new_state, cmap)}",
+                bad, bad * float(model.dt), partial)
+        state = new_state
+        parts.append(part)
+        done += m
+        if on_chunk is not None:
+            on_chunk(ChunkInfo(done=done, total=n_steps, state=state, recording=part, wall_time=wall,
+                               compile_time=comp))
+    return state, Recording.concatenate(parts), {"wall_time_s": wall, "compile_time_s": comp}

@@ -1,0 +1,87 @@
+"""Metrics against hand-derived values."""
+import numpy as np
+import pytest
+
+from jaxdem_pod.app import metrics
+
+
+def test_rmse_of_one_percent_scaling_is_one_percent():
+    u = np.random.default_rng(0).normal(size=(50, 30))
+    assert metrics.rmse_percent(u, 1.01 * u) == pytest.approx(1.0, rel=1e-12)
+
+
+def test_rmse_skips_zero_rows_and_accepts_n_by_3():
+    u = np.random.default_rng(1).normal(size=(4, 5, 3))
+    u[0] = 0.0  # the undeformed initial state
+    rom = 1.01 * u
+    rom[0] = 1.0  # ignored: no relative error exists where u_full = 0
+    assert metrics.rmse_percent(u, rom) == pytest.approx(1.0, rel=1e-12)
+
+
+def test_rmse_averages_squared_ratios():
+    full = np.array([[3.0, 4.0], [0.0, 10.0]])
+    rom = full + np.array([[0.15, 0.0], [0.0, 0.4]])  # ratios 0.03 and 0.04
+    assert metrics.rmse_percent(full, rom) == pytest.approx(100 * np.sqrt(0.00125), rel=1e-12)
+
+
+def test_rmse_errors():
+    with pytest.raises(ValueError):
+        metrics.rmse_percent(np.zeros((3, 2)), np.ones((3, 2)))
+    with pytest.raises(ValueError):
+        metrics.rmse_percent(np.ones((3, 2)), np.ones((3, 3)))
+
+
+def test_relative_l2():
+    assert metrics.relative_l2([3.0, 4.0], [3.0, 0.0]) == pytest.approx(4 / 3)
+    with pytest.raises(ValueError):
+        metrics.relative_l2([1.0], [0.0])
+
+
+DT = 1e-6
+T = np.arange(1000) * DT  # 1 ms: whole periods of 1 kHz and 20 kHz
+
+
+def test_band_power_of_sines():
+    fast = 2.0 * np.sin(2 * np.pi * 20e3 * T)
+    slow = 2.0 * np.sin(2 * np.pi * 1e3 * T)
+    # Parseval: all of a sine's power, n A^2 / 2, sits at its frequency.
+    assert metrics.band_power(fast, DT, 10e3) == pytest.approx(1000 * 4 / 2, rel=1e-10)
+    assert metrics.band_power(slow, DT, 10e3) < 1e-20
+    assert metrics.band_power(slow, DT, 0.0) == pytest.approx(np.sum(slow**2), rel=1e-10)
+    assert metrics.band_power(fast, DT, 20e3) < 1e-20  # strictly above f_min
+
+
+def test_band_power_whole_spectrum_is_parseval_sum():
+    x = np.random.default_rng(2).normal(size=101)
+    assert metrics.band_power(x, DT, -1.0) == pytest.approx(np.sum(x**2), rel=1e-12)
+    x = x[:100]
+    assert metrics.band_power(x, DT, -1.0) == pytest.approx(np.sum(x**2), rel=1e-12)
+
+
+def test_high_frequency_ratio():
+    slow = np.sin(2 * np.pi * 1e3 * T)
+    fast = np.sin(2 * np.pi * 20e3 * T)
+    assert metrics.high_frequency_ratio(slow + 0.1 * fast, slow + fast, DT, 10e3) == pytest.approx(0.01)
+    with pytest.raises(ValueError):
+        metrics.high_frequency_ratio(fast, np.zeros_like(T), DT, 10e3)
+
+
+def test_peak_stress_keeps_sign():
+    strain = np.linspace(0, -2e-3, 5)
+    stress = np.array([0.0, -10e6, -25e6, 5e6, -1e6])
+    assert metrics.peak_stress(stress, strain) == (-25e6, -1e-3)
+
+
+def test_curve_l2_error():
+    strain_b = np.linspace(0, 1e-3, 11)
+    stress_b = 3e10 * strain_b
+    strain_a = np.linspace(0, 1e-3, 7)  # different grid, same straight line: exact
+    assert metrics.curve_l2_error(strain_a, 3e10 * strain_a, strain_b, stress_b) == pytest.approx(0, abs=1e-14)
+    assert metrics.curve_l2_error(strain_a, 3.3e10 * strain_a, strain_b, stress_b) == pytest.approx(0.1)
+    # compression: decreasing strain
+    assert metrics.curve_l2_error(-strain_a, -3.3e10 * strain_a, -strain_b, -stress_b) == pytest.approx(0.1)
+    # a stops at half the strain: compared only where it exists
+    half = strain_b[:6]
+    assert metrics.curve_l2_error(half, 3.3e10 * half, strain_b, stress_b) == pytest.approx(0.1)
+    with pytest.raises(ValueError):
+        metrics.curve_l2_error([0, 1, 0.5], [0, 1, 2], strain_b, stress_b)
