@@ -164,10 +164,15 @@ def local_damping(a, qdot, dt, damping):
 
 
 def _prescribed(model: Model, t, dt):
-    """Prescribed displacement, half-step velocity before t, on-step velocity and acceleration [3N]."""
+    """Prescribed displacement at t, the velocity the force sees, on-step velocity and acceleration [3N].
+
+    The force at step n sees (u_p(t_n+1) - u_p(t_n)) / dt on prescribed DOFs: YADE sets a kinematic
+    body's velocity before the step, so its shear increments run one step ahead. Matching that
+    convention takes the beam's probe error against YADE from 2.7% to 0.16% (tests/yade/README.md).
+    """
     lp = model.loads.displacement
     up, um, uf = lp(t), lp(t - dt), lp(t + dt)
-    return up, (up - um) / dt, (uf - um) / (2 * dt), (uf - 2 * up + um) / (dt * dt)
+    return up, (uf - up) / dt, (uf - um) / (2 * dt), (uf - 2 * up + um) / (dt * dt)
 
 
 def leapfrog_step(model: Model, cmap, recorder: Recorder, k: int, state: State):

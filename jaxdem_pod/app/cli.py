@@ -1,0 +1,221 @@
+"""The ``jaxdem-pod`` command line.
+
+    jaxdem-pod run CONFIG [--out DIR] [--only CASE[,CASE...]] [--set key=value ...] [--steps N]
+                          [--vtk] [--resume]
+    jaxdem-pod info FILE.h5
+    jaxdem-pod calibrate CONFIG [--out DIR] [--set key=value ...] [--steps N]
+
+Input errors (an invalid config, a bad --set, an unknown --only case, a missing file) print one
+line ``jaxdem-pod: error: <message>`` on stderr and exit with status 2. Ctrl-C exits with 130.
+Any other exception is a bug and propagates with its traceback.
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+from typing import Sequence
+
+from jaxdem_pod.app.config import ConfigError, ExperimentConfig, load_config
+
+PROG = "jaxdem-pod"
+EXIT_USAGE = 2
+EXIT_INTERRUPTED = 130
+
+
+class UsageError(Exception):
+    """An input error: reported as one line, exit status 2."""
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse with one-line errors (``jaxdem-pod: error: ...``) instead of usage + exit."""
+
+    def error(self, message: str):  # type: ignore[override]
+        raise UsageError(f"{message} (see '{self.prog} --help')")
+
+
+def _version() -> str:
+    try:
+        from importlib.metadata import version
+        return version("jaxdem-pod")
+    except Exception:   # not installed as a distribution
+        from jaxdem_pod import __version__
+        return __version__
+
+
+_EPILOG_COMMON = """\
+exit status:
+  0    success
+  2    input error (invalid config or option, unknown case, missing file): one line on stderr
+  130  interrupted (Ctrl-C)
+The config keys, their units, defaults and ranges are documented in docs/configs.md;
+experiments/*.toml are the paper's setups with every key written out."""
+
+_SET_HELP = ("override one config key (repeatable), applied after the file is read: a dotted key "
+             "(material.density=4400, time.steps=100, rom.modes=[5,10], supports.0.face=-0.19, "
+             "load.group.within=0.008) or a bare key that is unique in the config (density=4400). "
+             "The value is read as a TOML value (numbers, true/false, [lists], {tables}, "
+             "\"strings\"), else taken as a bare string. Unknown keys are an error.")
+_STEPS_HELP = ("override time.steps (the length of the main runs), applied after every --set; "
+               "for quick checks (default: the config's time.steps)")
+_OUT_HELP = "directory for results files (HDF5, checkpoints, VTK); created if missing (default: ./results)"
+
+
+def build_parser() -> argparse.ArgumentParser:
+    fmt = argparse.RawDescriptionHelpFormatter
+    p = _Parser(prog=PROG, formatter_class=fmt,
+                description="Discrete element simulations of bonded granular materials (YADE's\n"
+                            "CPM, translations only) with a POD reduced-order mode, in JAX.",
+                epilog=_EPILOG_COMMON)
+    p.add_argument("--version", action="version", version=f"{PROG} {_version()}",
+                   help="print the version and exit")
+    sub = p.add_subparsers(dest="command", metavar="COMMAND", required=True,
+                           parser_class=_Parser)
+
+    r = sub.add_parser("run", formatter_class=fmt, help="run an experiment from a TOML config",
+                       description="Load CONFIG (e.g. experiments/beam_vibration.toml), apply "
+                                   "--set and --steps,\nand run the experiment's cases; results "
+                                   "go to --out.",
+                       epilog=_EPILOG_COMMON)
+    r.add_argument("config", metavar="CONFIG", help="experiment config file (TOML)")
+    r.add_argument("--out", metavar="DIR", default="./results", help=_OUT_HELP)
+    r.add_argument("--only", metavar="CASE[,CASE...]", action="append", default=None,
+                   help="run only these cases of the experiment (comma-separated, repeatable; "
+                        "the case names are the experiment runner's, and it rejects unknown "
+                        "ones) (default: all cases)")
+    r.add_argument("--set", metavar="KEY=VALUE", action="append", default=[], dest="overrides",
+                   help=_SET_HELP)
+    r.add_argument("--steps", metavar="N", default=None, help=_STEPS_HELP)
+    r.add_argument("--vtk", action="store_true",
+                   help="also write VTK files of the stored displacement fields (same as "
+                        "--set output.vtk=true; default: the config's output.vtk, false)")
+    r.add_argument("--resume", action="store_true",
+                   help="continue from the checkpoints in --out instead of starting over "
+                        "(default: start over)")
+    r.set_defaults(func=_cmd_run)
+
+    i = sub.add_parser("info", formatter_class=fmt, help="describe a results file",
+                       description="Print a summary of a results file written by 'run' or "
+                                   "'calibrate'\n(its config, cases, datasets and metrics).",
+                       epilog=_EPILOG_COMMON)
+    i.add_argument("file", metavar="FILE.h5", help="results file (HDF5)")
+    i.set_defaults(func=_cmd_info)
+
+    c = sub.add_parser("calibrate", formatter_class=fmt,
+                       help="calibrate material parameters (experiment = \"calibrate\")",
+                       description="Load CONFIG (e.g. experiments/calibrate_beam.toml, with "
+                                   "experiment = \"calibrate\"),\napply --set and --steps, and "
+                                   "fit the [calibrate] parameters by gradients.",
+                       epilog=_EPILOG_COMMON)
+    c.add_argument("config", metavar="CONFIG", help="calibration config file (TOML)")
+    c.add_argument("--out", metavar="DIR", default="./results", help=_OUT_HELP)
+    c.add_argument("--set", metavar="KEY=VALUE", action="append", default=[], dest="overrides",
+                   help=_SET_HELP)
+    c.add_argument("--steps", metavar="N", default=None, help=_STEPS_HELP)
+    c.set_defaults(func=_cmd_calibrate)
+    return p
+
+
+def _load(args: argparse.Namespace, extra: Sequence[str] = ()) -> ExperimentConfig:
+    overrides = list(args.overrides)
+    if args.steps is not None:
+        overrides.append(f"time.steps={args.steps}")
+    overrides.extend(extra)
+    return load_config(args.config, overrides)
+
+
+def _only(values: list[str] | None) -> tuple[str, ...] | None:
+    if values is None:
+        return None
+    cases = tuple(c.strip() for v in values for c in v.split(",") if c.strip())
+    if not cases:
+        raise UsageError("argument --only: expected CASE[,CASE...] (got an empty list)")
+    return cases
+
+
+def _raised_by_us(exc: BaseException) -> bool:
+    """True if the innermost frame of ``exc``'s traceback is jaxdem_pod code: an intentional
+    input check (e.g. the runner rejecting an unknown case), not a failure inside jax/numpy."""
+    tb = exc.__traceback__
+    if tb is None:
+        return False
+    while tb.tb_next is not None:
+        tb = tb.tb_next
+    module = tb.tb_frame.f_globals.get("__name__", "")
+    return module == "jaxdem_pod" or module.startswith("jaxdem_pod.")
+
+
+def _call(fn, *args, **kwargs):
+    """Call the engine; its input checks (ValueError/FileNotFoundError raised by jaxdem_pod code)
+    become UsageError, everything else propagates."""
+    try:
+        return fn(*args, **kwargs)
+    except ConfigError as e:
+        raise UsageError(str(e)) from e
+    except (ValueError, FileNotFoundError) as e:
+        if _raised_by_us(e):
+            raise UsageError(str(e)) from e
+        raise
+
+
+def _cmd_run(args: argparse.Namespace) -> int:
+    only = _only(args.only)
+    config = _load(args, ["output.vtk=true"] if args.vtk else [])
+    from jaxdem_pod.app.experiments import run_experiment
+    _call(run_experiment, config, out_dir=Path(args.out), only=only, vtk=config.output.vtk,
+          resume=bool(args.resume))
+    return 0
+
+
+def _cmd_info(args: argparse.Namespace) -> int:
+    path = Path(args.file)
+    if not path.exists():
+        raise UsageError(f"{path}: no such file")
+    if path.is_dir():
+        raise UsageError(f"{path}: is a directory, not a results file")
+    from jaxdem_pod.app.io import describe
+    try:
+        text = describe(path)
+    except (OSError, ValueError, KeyError) as e:   # not an HDF5 / not a jaxdem-pod results file
+        raise UsageError(f"{path}: cannot read results file ({e})") from e
+    if text is not None:
+        print(text)
+    return 0
+
+
+def _cmd_calibrate(args: argparse.Namespace) -> int:
+    config = _load(args)
+    if config.experiment != "calibrate":
+        raise UsageError(f"experiment: the calibrate command needs experiment = \"calibrate\" "
+                         f"(got '{config.experiment}'; use 'jaxdem-pod run' for it)")
+    from jaxdem_pod.studies.calibrate import run_calibration
+    _call(run_calibration, config, Path(args.out))
+    return 0
+
+
+def _error(message: str) -> int:
+    one = " ".join(part.strip() for part in str(message).splitlines() if part.strip())
+    print(f"{PROG}: error: {one}", file=sys.stderr)
+    return EXIT_USAGE
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of the ``jaxdem-pod`` console script; returns the exit status."""
+    parser = build_parser()
+    try:
+        try:
+            args = parser.parse_args(None if argv is None else list(argv))
+        except SystemExit as e:   # --help / --version
+            return e.code if isinstance(e.code, int) else (0 if e.code is None else EXIT_USAGE)
+        return int(args.func(args) or 0)
+    except UsageError as e:
+        return _error(str(e))
+    except ConfigError as e:
+        return _error(str(e))
+    except KeyboardInterrupt:
+        print(f"{PROG}: interrupted", file=sys.stderr)
+        return EXIT_INTERRUPTED
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,132 @@
+"""Proper orthogonal decomposition of displacement snapshots.
+
+Snapshot matrix X = [u_f(t_1) ... u_f(t_F)] of the free DOFs (paper Eq. 12); POD modes are its
+left singular vectors and POD values the squared singular values (Eqs. 17-18); the energy captured
+by m modes is sum_{i<=m} lambda_i / sum_i lambda_i (Eq. 8). Bases are stored on all 3N DOFs with
+zero rows on the prescribed ones, so Phi^T f never sees a prescribed DOF and u = u_ref + Phi q
+leaves prescribed DOFs to the loads.
+"""
+from __future__ import annotations
+
+import dataclasses
+
+import jax.numpy as jnp
+import numpy as np
+
+
+@dataclasses.dataclass(frozen=True)
+class Basis:
+    """modes: [3N, m] orthonormal columns, zero on prescribed DOFs; values: POD values of all
+    computed modes [k] (m^2, before truncation); mean: [3N] snapshot mean (zeros unless removed)."""
+
+    modes: np.ndarray
+    values: np.ndarray
+    mean: np.ndarray
+
+    @property
+    def n_modes(self) -> int:
+        return int(self.modes.shape[1])
+
+    def truncate(self, n_modes: int) -> "Basis":
+        if not 1 <= n_modes <= self.modes.shape[1]:
+            raise ValueError(f"modes: must be in 1..{self.modes.shape[1]} (got {n_modes})")
+        return Basis(modes=self.modes[:, :n_modes], values=self.values, mean=self.mean)
+
+
+def snapshot_matrix(fields, free, mean_removal: bool = False):
+    """X [n_free, F] from displacement fields [F, 3N] (paper Eq. 12), and the mean [3N] removed."""
+    fields = np.asarray(fields, np.float64).reshape(len(fields), -1)
+    free = np.asarray(free, bool)
+    if fields.shape[1] != free.shape[0]:
+        raise ValueError(f"snapshots: fields have {fields.shape[1]} DOFs, the model {free.shape[0]}")
+    if fields.shape[0] < 1:
+        raise ValueError("snapshots: need at least one snapshot")
+    x = fields[:, free]
+    mean = x.mean(axis=0) if mean_removal else np.zeros(x.shape[1])
+    full_mean = np.zeros(free.shape[0])
+    full_mean[free] = mean
+    return (x - mean).T, full_mean
+
+
+def captured_energy(values) -> np.ndarray:
+    """Cumulative fraction of POD energy captured by the first m modes, m = 1..k (paper Eq. 8)."""
+    v = np.asarray(values, np.float64)
+    return np.cumsum(v) / np.sum(v)
+
+
+def _thin_svd(x: np.ndarray, method: str, rank: int | None, seed: int):
+    n, f = x.shape
+    if method == "auto":
+        method = "svd" if min(n, f) <= 4000 else "snapshots"
+    if method == "svd":
+        u, s, _ = jnp.linalg.svd(jnp.asarray(x), full_matrices=False)
+        return np.asarray(u), np.asarray(s)
+    if method == "snapshots":
+        # Method of snapshots: eigen-decomposition of the F x F correlation X^T X, so memory is
+        # O(n F + F^2) instead of an n x n problem; U = X V / s.
+        c = x.T @ x
+        w, v = np.linalg.eigh(c)
+        order = np.argsort(w)[::-1]
+        w, v = np.clip(w[order], 0.0, None), v[:, order]
+        keep = w > w[0] * 1e-28 if w[0] > 0 else np.zeros_like(w, bool)
+        s = np.sqrt(w[keep])
+        return (x @ v[:, keep]) / s, s
+    if method == "randomized":
+        r = min(rank or 100, min(n, f))
+        p = min(r + 10, min(n, f))
+        rng = np.random.default_rng(seed)
+        y = x @ rng.standard_normal((f, p))
+        for _ in range(2):
+            y = x @ (x.T @ np.linalg.qr(y)[0])
+        q = np.linalg.qr(y)[0]
+        ub, s, _ = np.linalg.svd(q.T @ x, full_matrices=False)
+        return (q @ ub)[:, :r], s[:r]
+    raise ValueError(f"svd method: must be one of auto, svd, snapshots, randomized (got {method!r})")
+
+
+def pod_basis(fields, free, *, n_modes: int | None = None, energy_tol: float | None = None,
+              mean_removal: bool = False, method: str = "auto", seed: int = 0) -> Basis:
+    """POD basis of displacement fields [F, 3N] on the free DOFs.
+
+    Truncation: `n_modes`, or the fewest modes whose captured energy (Eq. 8) reaches 1 - energy_tol,
+    or (neither) every mode with a non-zero singular value. Mode signs are fixed (largest entry
+    positive) so that bases are reproducible.
+    """
+    x, mean = snapshot_matrix(fields, free, mean_removal)
+    u, s = _thin_svd(x, method, n_modes, seed)
+    values = s ** 2
+    nonzero = int(np.sum(s > s[0] * 1e-13)) if s.size and s[0] > 0 else 0
+    if nonzero == 0:
+        raise ValueError("snapshots: all snapshots are zero; nothing to decompose")
+    if n_modes is not None and energy_tol is not None:
+        raise ValueError("give n_modes or energy_tol, not both")
+    if n_modes is None:
+        m = nonzero
+        if energy_tol is not None:
+            if not 0 <= energy_tol < 1:
+                raise ValueError(f"energy_tol: must be in [0, 1) (got {energy_tol})")
+            m = int(np.searchsorted(captured_energy(values[:nonzero]), 1.0 - energy_tol - 1e-15) + 1)
+    else:
+        m = int(n_modes)
+        if not 1 <= m <= u.shape[1]:
+            raise ValueError(f"modes: must be in 1..{u.shape[1]} (the snapshot rank bound) (got {n_modes})")
+    u = u[:, :m]
+    signs = np.sign(u[np.argmax(np.abs(u), axis=0), np.arange(m)])
+    u = u * np.where(signs == 0, 1.0, signs)
+    free = np.asarray(free, bool)
+    modes = np.zeros((free.shape[0], m))
+    modes[free] = u
+    return Basis(modes=modes, values=values, mean=mean)
+
+
+def save_basis(group, basis: Basis) -> None:
+    """Write a basis into an open h5py group (datasets modes, pod_values, mean)."""
+    for name, arr, unit in (("modes", basis.modes, "1"), ("pod_values", basis.values, "m^2"), ("mean", basis.mean, "m")):
+        if name in group:
+            del group[name]
+        group.create_dataset(name, data=arr).attrs["units"] = unit
+
+
+def load_basis(group) -> Basis:
+    return Basis(modes=np.asarray(group["modes"]), values=np.asarray(group["pod_values"]),
+                 mean=np.asarray(group["mean"]))

@@ -1,0 +1,180 @@
+"""The reduced (Galerkin-projected) model as a coordinate map of the one leapfrog integrator.
+
+u_f = u_ref + Phi q on the free DOFs, M_q = Phi^T M Phi, f_q = Phi^T f(u) (paper Eqs. 20-22, without
+Eq. 20's stray leading Phi). Prescribed DOFs follow the loads exactly (Phi has zero rows there).
+`dem.dynamics.simulate` runs it unchanged: same force, loads, damping, scan and recorders.
+"""
+from __future__ import annotations
+
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ..dem import dynamics as dy
+from ..pytree import pytree_dataclass, replace
+from .pod import Basis
+
+
+@pytree_dataclass
+class ReducedMap:
+    """basis Phi [3N, m]; u_ref [3N] (m); mass [m, m] = Phi^T M Phi (kg); mass_inv its inverse."""
+
+    basis: jax.Array
+    u_ref: jax.Array
+    mass: jax.Array
+    mass_inv: jax.Array
+    dof_mass: jax.Array
+
+    def displacement(self, q):
+        return self.u_ref + self.basis @ q
+
+    def velocity(self, qdot):
+        return self.basis @ qdot
+
+    def rows(self, q, dofs):
+        return self.basis[dofs] @ q
+
+    def project(self, f):
+        return self.basis.T @ f
+
+    def accelerate(self, fq):
+        return self.mass_inv @ fq
+
+    def kinetic_energy(self, qdot):
+        return 0.5 * qdot @ (self.mass @ qdot)
+
+    def coordinates(self, u):
+        """Mass-weighted projection q = M_q^-1 Phi^T M (u - u_ref): the reduced state closest to u
+        in the kinetic-energy norm (used to enter the reduced model from a full-order state)."""
+        return self.velocity_coordinates(u - self.u_ref)
+
+    def velocity_coordinates(self, v):
+        """qdot = M_q^-1 Phi^T M v, the mass-weighted projection of a velocity field [3N]."""
+        return self.mass_inv @ (self.basis.T @ (self.dof_mass * v))
+
+
+def reduced_mass(model: dy.Model, basis) -> jax.Array:
+    """Phi^T M Phi (kg), with M the diagonal DOF masses (differentiable in the density)."""
+    phi = jnp.asarray(basis)
+    return phi.T @ (model.dof_masses()[:, None] * phi)
+
+
+def reduced_map(model: dy.Model, basis: Basis | jax.Array, u_ref=None) -> ReducedMap:
+    phi = jnp.asarray(basis.modes if isinstance(basis, Basis) else basis)
+    free = np.asarray(model.free)
+    if phi.ndim != 2 or phi.shape[0] != free.shape[0]:
+        raise ValueError(f"basis: must have shape [{free.shape[0]}, m] (got {tuple(phi.shape)})")
+    if np.any(np.abs(np.asarray(phi)[~free]) > 0):
+        raise ValueError("basis: has non-zero rows on prescribed DOFs; build it with pod_basis(..., free)")
+    if u_ref is None:
+        u_ref = basis.mean if isinstance(basis, Basis) else jnp.zeros(phi.shape[0])
+    mass = reduced_mass(model, phi)
+    return ReducedMap(basis=phi, u_ref=jnp.asarray(u_ref), mass=mass, mass_inv=jnp.linalg.inv(mass),
+                      dof_mass=model.dof_masses())
+
+
+def _force_at(model, state: dy.State, u, v, dt):
+    f, _, _, _ = dy.internal_force(model, u, v, dt, state.bonds, state.contacts, state.n)
+    return f
+
+
+def stiffness_operator(model: dy.Model, state: dy.State, u, v, dt):
+    """delta -> K delta (N), the tangent of the internal force for a displacement increment delta
+    applied as one integrator step would (u + delta, v + delta / dt), so the shear stiffness, which
+    the CPM law applies to increments, is included. Prescribed DOFs are held (delta = 0 there)."""
+    free = model.free
+
+    def f_of(delta):
+        delta = jnp.where(free, delta, 0.0)
+        return _force_at(model, state, u + delta, v + delta / dt, dt)
+
+    _, jvp = jax.linearize(f_of, jnp.zeros_like(u))
+    return lambda delta: -jnp.where(free, jvp(delta), 0.0)
+
+
+def _state_displacements(model, cmap, state, dt):
+    t = state.n * model.dt
+    up = model.loads.displacement(t)
+    u = jnp.where(model.free, cmap.displacement(state.q), up)
+    v = jnp.where(model.free, cmap.velocity(state.qdot), (up - model.loads.displacement(t - dt)) / dt)
+    return u, v
+
+
+def full_omega_max(model: dy.Model, state: dy.State, iterations: int = 200, seed: int = 0) -> float:
+    """Largest natural frequency (rad/s) of the full model, by power iteration on M^-1 K."""
+    cmap = dy.full_map(model)
+    u, v = _state_displacements(model, cmap, state, model.dt)
+    kop = stiffness_operator(model, state, u, v, model.dt)
+    m = model.dof_masses()
+    free = model.free
+
+    @jax.jit
+    def iterate(x):
+        def body(x, _):
+            y = kop(x) / m
+            y = jnp.where(free, y, 0.0)
+            return y / jnp.sqrt(jnp.sum(m * y * y)), None
+        x, _ = jax.lax.scan(body, x, None, length=iterations)
+        kx = kop(x)
+        return jnp.sum(x * kx) / jnp.sum(m * x * x)
+
+    x0 = jnp.where(free, jax.random.normal(jax.random.PRNGKey(seed), u.shape), 0.0)
+    return float(jnp.sqrt(jnp.maximum(iterate(x0), 0.0)))
+
+
+def reduced_stiffness(model: dy.Model, rmap: ReducedMap, state: dy.State | None = None):
+    """Phi^T K Phi [m, m] from m Jacobian-vector products of the force (K is never assembled)."""
+    if state is None:
+        state = dy.initial_state(model, rmap)
+    u, v = _state_displacements(model, rmap, state, model.dt)
+    kop = stiffness_operator(model, state, u, v, model.dt)
+    kphi = jax.jit(jax.vmap(kop, in_axes=1, out_axes=1))(rmap.basis)
+    kr = rmap.basis.T @ kphi
+    return 0.5 * (kr + kr.T)
+
+
+def reduced_omega_max(model: dy.Model, rmap: ReducedMap, state: dy.State | None = None) -> float:
+    """Largest eigenfrequency (rad/s) of (Phi^T K Phi, Phi^T M Phi)."""
+    kr = np.asarray(reduced_stiffness(model, rmap, state))
+    mr = np.asarray(rmap.mass)
+    lower = np.linalg.cholesky(mr)
+    li = np.linalg.inv(lower)
+    w = np.linalg.eigvalsh(li @ kr @ li.T)
+    return float(np.sqrt(max(w.max(), 0.0)))
+
+
+def critical_time_step(omega_max: float) -> float:
+    """Leapfrog stability limit 2 / omega_max (s)."""
+    return 2.0 / omega_max if omega_max > 0 else math.inf
+
+
+def step_multiple(dt_base: float, dt_critical: float, *, safety: float = 0.9,
+                  load_period: float = math.inf, min_steps_per_period: int = 40,
+                  divides: int | None = None) -> int:
+    """Largest k with k dt_base <= safety dt_critical and k dt_base <= load_period / min_steps_per_period;
+    with `divides`, k is also a divisor of it (so records land on the full run's field steps)."""
+    k = max(1, int(np.floor(safety * dt_critical / dt_base * (1 + 1e-12))))
+    if math.isfinite(load_period):
+        k = max(1, min(k, int(np.floor(load_period / (min_steps_per_period * dt_base) * (1 + 1e-12)))))
+    if divides:
+        while divides % k:
+            k -= 1
+    return k
+
+
+def reduced_state(model: dy.Model, rmap: ReducedMap, full_state: dy.State, full_cmap=None) -> dy.State:
+    """Enter the reduced model from a full-order state: displacements and velocities projected
+    (mass-weighted), bond history carried over untouched."""
+    full_cmap = full_cmap or dy.full_map(model)
+    u = full_cmap.displacement(full_state.q)
+    v = full_cmap.velocity(full_state.qdot)
+    return replace(full_state, q=rmap.coordinates(u), qdot=rmap.velocity_coordinates(v))
+
+
+def full_state_from_reduced(model: dy.Model, rmap: ReducedMap, state: dy.State) -> dy.State:
+    """Lift a reduced state back to full order (u = u_ref + Phi q on free DOFs)."""
+    free = model.free
+    return replace(state, q=jnp.where(free, rmap.displacement(state.q), 0.0),
+                   qdot=jnp.where(free, rmap.velocity(state.qdot), 0.0))
