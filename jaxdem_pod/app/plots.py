@@ -120,7 +120,8 @@ def plot_probe_histories(time, series: Mapping[str, Mapping[str, Sequence[float]
     Args:
         time: s, [n].
         series: ``{label: {"acceleration": [n], "velocity": [n], "displacement": [n],
-            "kinetic_energy": [n]}}`` in SI units; a missing key leaves that curve out.
+            "kinetic_energy": [n]}}`` in SI units; a missing key leaves that curve out. A series
+            may carry its own ``"time"`` (s), e.g. a reduced run on a coarser time grid.
         component_label: which component the probe quantities are, for the axis labels.
     """
     t_ms = np.asarray(time, dtype=float) * 1e3
@@ -128,7 +129,8 @@ def plot_probe_histories(time, series: Mapping[str, Mapping[str, Sequence[float]
     for ax, (key, ylabel) in zip(axes, _PROBE_PANELS):
         for label, data in series.items():
             if key in data:
-                ax.plot(t_ms, np.asarray(data[key], dtype=float), lw=0.8, label=label)
+                t = np.asarray(data["time"], dtype=float) * 1e3 if "time" in data else t_ms
+                ax.plot(t, np.asarray(data[key], dtype=float), lw=0.8, label=label)
         ax.set_ylabel(ylabel.format(c=component_label))
         ax.grid(True, alpha=0.3)
     axes[0].legend(loc="upper right", fontsize="small")

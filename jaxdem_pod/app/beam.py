@@ -1,0 +1,169 @@
+"""Application 1: cantilevered beam, high-frequency suppression (paper section 4, Table 2, Figs. 2-4).
+
+Cases: full_undamped (i), full_damped (ii, damping.snapshot), rom_m<m> (iii: undamped reduced runs
+in the basis of case (ii)'s first snapshots.steps displacement fields), hrom_m<m> with
+[hyper_reduction].
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from ..dem import dynamics as dy
+from ..dem import model as md
+from ..reduced import pod, rom
+from . import metrics, plots, report
+from .build import build_setup
+from .experiments import Context, case_result
+
+PAPER_RMSE = {5: 1.1178, 10: 0.3339, 20: 0.3313, 50: 0.3270, 100: 0.3181}
+PAPER_POV = (1.867e-3, 5.438e-4, 2.086e-5, 3.243e-6, 2.217e-6, 8.367e-7)
+HF_CUTOFF = 10e3  # Hz: "high frequency" in the suppression measure
+
+
+def case_names(config) -> list[str]:
+    names = ["full_undamped", "full_damped"] + [f"rom_m{m}" for m in config.rom.modes]
+    if config.hyper_reduction is not None:
+        names.append(f"hrom_m{config.hyper_reduction.modes}")
+    return names
+
+
+def snapshot_basis(ctx: Context, setup) -> tuple[pod.Basis, dy.Recording, dy.State, dict]:
+    """Damped run's first snapshots.steps steps, fields every snapshots.stride steps, and their POD."""
+    cfg = ctx.config
+    model = md.model_with_damping(setup.model, cfg.damping.snapshot)
+    cmap = dy.full_map(model)
+    n_snap = min(cfg.snapshots.steps, cfg.time.steps)
+    rec = setup.recorder(field_stride=cfg.snapshots.stride)
+    state, recording, timings = ctx.simulate("full_damped", model, cmap, dy.initial_state(model, cmap), n_snap,
+                                             rec, label="full_damped (snapshots)")
+    basis = pod.pod_basis(recording.fields, np.asarray(model.free), mean_removal=cfg.rom.mean_removal)
+    return basis, recording, state, timings
+
+
+def _subsample(rec: dy.Recording, stride: int) -> dy.Recording:
+    keep = rec.field_steps % stride == 0
+    return dy.Recording(**{**rec.__dict__, "fields": rec.fields[keep], "field_steps": rec.field_steps[keep]})
+
+
+def run(ctx: Context) -> str:
+    cfg = ctx.config
+    setup = build_setup(cfg)
+    model, stride, steps = setup.model, cfg.output.field_stride, cfg.time.steps
+    results: dict[str, object] = {}
+
+    basis, snap_rec, snap_state, snap_t = snapshot_basis(ctx, setup)
+    if ctx.wanted("full_damped") and not ctx.done("full_damped"):
+        damped = md.model_with_damping(model, cfg.damping.snapshot)
+        cmap = dy.full_map(damped)
+        parts, timings = [_subsample(snap_rec, stride)], dict(snap_t)
+        if steps > snap_rec.steps.shape[0]:
+            _, rest, t2 = ctx.simulate("full_damped_rest", damped, cmap, snap_state, steps - snap_rec.steps.shape[0],
+                                       setup.recorder(), label="full_damped")
+            parts.append(rest)
+            timings = {k: timings[k] + t2[k] for k in timings}
+        ctx.write("full_damped", case_result(dy.Recording.concatenate(parts), timings,
+                                             attrs={"damping": cfg.damping.snapshot, "kind": "full"}))
+
+    full = None
+    if ctx.done("full_undamped"):
+        full = ctx.read("full_undamped")
+    elif ctx.wanted("full_undamped"):
+        cmap = dy.full_map(model)
+        _, rec, timings = ctx.simulate("full_undamped", model, cmap, dy.initial_state(model, cmap), steps,
+                                       setup.recorder(), contacts=setup.contacts)
+        full = case_result(rec, timings, attrs={"damping": cfg.damping.run, "kind": "full"})
+        ctx.write("full_undamped", full)
+
+    rows = []
+    for m in cfg.rom.modes:
+        name = f"rom_m{m}"
+        if not ctx.wanted(name) or m > basis.modes.shape[1]:
+            continue
+        if ctx.done(name):
+            res = ctx.read(name)
+        else:
+            res = run_reduced(ctx, name, setup, basis.truncate(m), full)
+            ctx.write(name, res)
+        results[name] = res
+        rows.append([m, res.attrs.get("rmse_percent", float("nan")), PAPER_RMSE.get(m), res.attrs["k"],
+                     res.attrs["dt_critical_s"] / model.dt, res.wall_time_s])
+
+    summary = _report(ctx, setup, basis, full, results, rows)
+    return summary
+
+
+def run_reduced(ctx: Context, name: str, setup, basis: pod.Basis, full) -> "io.CaseResult":  # noqa: F821
+    """Undamped reduced run; dt = k dt_full with k from the reduced stable step (Phi^T K Phi)."""
+    cfg = ctx.config
+    model = setup.model
+    rmap = rom.reduced_map(model, basis)
+    omega = rom.reduced_omega_max(model, rmap)
+    dt_crit = rom.critical_time_step(omega)
+    k = rom.step_multiple(model.dt, dt_crit, safety=cfg.rom.safety, load_period=model.loads.fastest_period(),
+                          min_steps_per_period=cfg.rom.min_steps_per_period, divides=cfg.output.field_stride)
+    rec = setup.recorder(field_stride=cfg.output.field_stride // k)
+    _, recording, timings = ctx.simulate(name, model, rmap, dy.initial_state(model, rmap), cfg.time.steps // k, rec, k=k)
+    attrs = {"kind": "reduced", "n_modes": basis.n_modes, "k": k, "omega_max_rad_s": omega,
+             "dt_critical_s": dt_crit}
+    if full is not None:
+        common, ia, ib = np.intersect1d(full.field_steps, recording.field_steps, return_indices=True)
+        fr = recording.fields.reshape(recording.fields.shape[0], -1)[ib]
+        ff = full.fields.reshape(full.fields.shape[0], -1)[ia]
+        attrs["rmse_percent"] = metrics.rmse_percent(ff, fr)
+        attrs["rmse_frames"] = int(common.size)
+        uz_full = full.probe_displacement[:, 2]
+        uz_rom = recording.probe_displacement[:, 0, 2]
+        attrs["peak_uz_ratio"] = float(np.abs(uz_rom).max() / np.abs(uz_full).max())
+        # Compare accelerations on the reduced run's time grid (every k-th full step).
+        az_full = full.probe_acceleration[::k, 2][: recording.steps.shape[0]]
+        attrs["hf_power_ratio"] = metrics.high_frequency_ratio(recording.probe_acceleration[:, 0, 2], az_full,
+                                                               k * model.dt, HF_CUTOFF)
+        if PAPER_RMSE.get(basis.n_modes) is not None:
+            attrs["paper_rmse_percent"] = PAPER_RMSE[basis.n_modes]
+    return case_result(recording, timings, modes=basis.modes, pod_values=basis.values, dt=k * model.dt, attrs=attrs)
+
+
+def _report(ctx: Context, setup, basis: pod.Basis, full, results, rows) -> str:
+    cfg = ctx.config
+    out = ctx.out_dir
+    stem = cfg.name
+    figs = []
+    figs.append(plots.plot_pod_values(basis.values, out / f"{stem}_fig2_pod_values.png", n=100,
+                                      reference={"paper": np.array(PAPER_POV)},
+                                      title="First 100 POD values (raw sum of squares over snapshots, m^2); paper: markers"))
+    figs.append(plots.plot_mode_shapes(setup.specimen.positions, basis.modes[:, :6], out / f"{stem}_fig3_modes.png",
+                                       n=6, view_axes=(1, 2), pod_values=basis.values[:6]))
+    series = {}
+    for name in ("full_undamped", "full_damped"):
+        if ctx.done(name):
+            r = ctx.read(name)
+            series[name] = dict(time=r.time, acceleration=r.probe_acceleration[:, 2], velocity=r.probe_velocity[:, 2],
+                                displacement=r.probe_displacement[:, 2], kinetic_energy=r.kinetic_energy)
+    pick = next((n for n in ("rom_m10", *results) if n in results), None)
+    if pick:
+        r = results[pick]
+        series[pick] = dict(time=r.time, acceleration=r.probe_acceleration[:, 2], velocity=r.probe_velocity[:, 2],
+                            displacement=r.probe_displacement[:, 2], kinetic_energy=r.kinetic_energy)
+    if series:
+        figs.append(plots.plot_probe_histories(next(iter(series.values()))["time"], series,
+                                               out / f"{stem}_fig4_probe.png",
+                                               title="Probe P (z) and total kinetic energy (paper Fig. 4)"))
+    if rows:
+        figs.append(plots.plot_table_bars([r[0] for r in rows], [r[1] for r in rows],
+                                          [r[2] if r[2] is not None else np.nan for r in rows],
+                                          out / f"{stem}_table2_rmse.png", ylabel="RMSE (%)", xlabel="modes"))
+    pov = report.markdown_table(["mode", "POD value (ours, m^2)", "ours / ours[0]", "paper", "paper / paper[0]"],
+                                [[i + 1, basis.values[i], basis.values[i] / basis.values[0], PAPER_POV[i],
+                                  PAPER_POV[i] / PAPER_POV[0]] for i in range(min(6, basis.values.size))])
+    extra = [[n, r.attrs.get("k"), r.attrs.get("peak_uz_ratio"), r.attrs.get("hf_power_ratio"),
+              r.wall_time_s, (ctx.read("full_undamped").wall_time_s / r.wall_time_s) if full is not None and r.wall_time_s else None]
+             for n, r in results.items()]
+    table2 = report.markdown_table(["modes", "RMSE % (ours)", "RMSE % (paper)", "k = dt_r/dt", "dt_crit/dt", "wall s"], rows)
+    table_x = report.markdown_table(["case", "k", "peak |u_z| ratio", "power > 10 kHz ratio", "wall s", "speed-up vs full"], extra)
+    sections = [("Table 2: RMSE vs number of modes (Eq. 24, fields every output.field_stride steps)", table2, []),
+                ("POD values (first six; snapshot matrix of the damped run's first steps, m)", pov, []),
+                ("Reduced runs vs full undamped", table_x, []),
+                ("Figures", "Fig. 2 POD values, Fig. 3 first six modes, Fig. 4 probe P histories, Table 2 as bars.", figs)]
+    report.write_report(out / f"{stem}.md", "Application 1: cantilevered beam", sections)
+    return "\n".join(["", "Table 2 (RMSE, %)", table2, "", table_x])
+
