@@ -117,9 +117,9 @@ class Context:
                                             ke_limit=ke_limit, on_chunk=on_chunk, contact_manager=contacts)
         except dy.SimulationBlowUp as err:
             bar.close()
-            if parts:
-                rec = dy.Recording.concatenate(parts)
-                self.writer.write_case(f"{case}", case_result(rec, {}, attrs={"incomplete": True, "error": str(err)}))
+            rec = dy.Recording.concatenate(parts[:1] + [err.recording]) if ckpt is not None else err.recording
+            if rec.steps.shape[0]:
+                self.writer.write_case(case, case_result(rec, {}, attrs={"incomplete": True, "error": str(err)}))
             raise
         bar.close()
         return state, dy.Recording.concatenate(parts), timings
