@@ -75,9 +75,15 @@ class Context:
     def done(self, case: str) -> bool:
         return self.writer.has_case(case)
 
-    def write(self, case: str, result: io.CaseResult) -> None:
+    def write(self, case: str, result: io.CaseResult, specimen=None) -> None:
+        """Store a finished case (and, with --vtk, its fields as a ParaView series in DIR/vtk/)."""
         self.writer.write_case(case, result)
         io.delete_checkpoint(self.writer, case)
+        if self.vtk and specimen is not None:
+            from . import vtk
+            stem = case.replace("/", "_")
+            vtk.write_vtk_series(self.out_dir / "vtk" / f"{self.config.name}_{stem}", stem, specimen.positions,
+                                 specimen.radii, result.fields, result.field_steps * self.config.time.dt)
 
     def read(self, case: str) -> io.CaseResult:
         return self.writer.read_case(case)

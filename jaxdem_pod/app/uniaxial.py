@@ -1,0 +1,232 @@
+"""Application 3: uniaxial tension and compression with adaptive mode updates (paper section 5,
+Figs. 12-14).
+
+Cases:
+- `full`: the full-order run;
+- `rom_fixed_m<m>`: reduced order from t = 0 with the m-mode POD basis of the first
+  adaptive.fixed_snapshot_steps displacement fields (every step) of the full run, no updates;
+- `adaptive_T<T>`: cyclic mode updates, cycles of T steps whose first adaptive.n_snapshots steps
+  run full order (paper section 5.1; `reduced.adaptive.run_cyclic`), adaptive.modes modes;
+- `adaptive_indicator`: updates when the damage-growth indicator passes
+  adaptive.indicator_tolerance (`reduced.adaptive.run_indicator`).
+
+Conventions: stress = -F_y / (pi R^2), with F_y the y component of the bond force that the loaded
+spheres (y = +L/2) receive from the rest of the specimen, so that tension is POSITIVE (the
+specimen pulls the end back, F_y < 0) and compression negative (Pa); strain = end displacement /
+L, positive in tension (1). Step n pairs the force computed from u(t_n) with the end displacement
+u_p(t_n), as in the YADE fixture tests/fixtures/yade_beam_tension.npz (whose raw stress is F_y /
+(pi R^2), negative in tension). The peak stress is the extreme in the loading direction (max in
+tension, min in compression): after fracture the free end rebounds and the stress of the opposite
+sign can be larger in magnitude.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from ..dem import dynamics as dy
+from ..reduced import adaptive as ad
+from ..reduced import pod, rom
+from . import metrics, plots, report
+from .build import build_setup
+from .experiments import Context, case_result
+
+YADE_TENSION = Path(__file__).resolve().parents[2] / "tests" / "fixtures" / "yade_beam_tension.npz"
+
+
+def case_names(config) -> list[str]:
+    a = config.adaptive
+    names = ["full"] + [f"rom_fixed_m{m}" for m in a.fixed_modes] + [f"adaptive_T{t}" for t in a.cycle_steps]
+    if a.indicator:
+        names.append("adaptive_indicator")
+    return names
+
+
+def stress_strain(config, rec: dy.Recording) -> tuple[np.ndarray, np.ndarray]:
+    """(stress [n] Pa, tension positive; strain [n] 1) of a recording whose recorder's only group
+    is the loaded end (see the module docstring)."""
+    u = config.uniaxial
+    stress = -rec.group_force[:, 0, 1] / (np.pi * u.radius ** 2)
+    strain = u.end_velocity * rec.time / u.length
+    return stress, strain
+
+
+def peak(config, stress, strain) -> tuple[float, float]:
+    """(peak stress Pa, strain there): the extreme in the loading direction."""
+    sign = 1.0 if config.uniaxial.mode == "tension" else -1.0
+    i = int(np.argmax(sign * np.asarray(stress)))
+    return float(stress[i]), float(strain[i])
+
+
+def _result(ctx: Context, rec: dy.Recording, timings: dict, attrs: dict, full=None, **kw):
+    cfg = ctx.config
+    stress, strain = stress_strain(cfg, rec)
+    p, e = peak(cfg, stress, strain)
+    attrs = {"peak_stress_pa": p, "strain_at_peak": e, **attrs}
+    if full is not None:
+        pf, ef = peak(cfg, full.stress, full.strain)
+        attrs.update(curve_l2_error=metrics.curve_l2_error(strain, stress, full.strain, full.stress),
+                     peak_stress_error=(p - pf) / pf, strain_at_peak_error=(e - ef) / ef)
+    return case_result(rec, timings, stress=stress, strain=strain, attrs=attrs, **kw)
+
+
+def _add(a: dict, b: dict) -> dict:
+    return {k: a.get(k, 0.0) + b.get(k, 0.0) for k in ("wall_time_s", "compile_time_s")}
+
+
+def run_full(ctx: Context, setup):
+    """The full run; its first fixed_snapshot_steps fields (every step) are returned for the
+    fixed bases when some fixed case still has to run (else None)."""
+    cfg = ctx.config
+    steps, stride = cfg.time.steps, cfg.output.field_stride
+    need_snaps = any(ctx.wanted(n) and not ctx.done(n) for n in case_names(cfg) if n.startswith("rom_fixed"))
+    if ctx.done("full") and not need_snaps:
+        return ctx.read("full"), None
+    model = setup.model
+    cmap = dy.full_map(model)
+    n_snap = min(cfg.adaptive.fixed_snapshot_steps, steps)
+    state, first, t1 = ctx.simulate("full_snapshots", model, cmap, dy.initial_state(model, cmap), n_snap,
+                                    setup.recorder(field_stride=1), contacts=setup.contacts, label="full (snapshots)")
+    snaps = first.fields
+    if ctx.done("full"):
+        return ctx.read("full"), snaps
+    keep = first.field_steps % stride == 0
+    parts = [dy.Recording(**{**first.__dict__, "fields": first.fields[keep], "field_steps": first.field_steps[keep]})]
+    timings = t1
+    if steps > n_snap:
+        _, rest, t2 = ctx.simulate("full", model, cmap, state, steps - n_snap, setup.recorder(),
+                                   contacts=setup.contacts, label="full")
+        parts.append(rest)
+        timings = _add(t1, t2)
+    full = _result(ctx, dy.Recording.concatenate(parts), timings, {"kind": "full", "full_order_steps": steps})
+    ctx.write("full", full)
+    return full, snaps
+
+
+def run_fixed(ctx: Context, setup, name: str, basis: pod.Basis, full):
+    cfg = ctx.config
+    model = setup.model
+    rmap = rom.reduced_map(model, basis)
+    _, rec, timings = ctx.simulate(name, model, rmap, dy.initial_state(model, rmap), cfg.time.steps, setup.recorder())
+    attrs = {"kind": "reduced", "n_modes": basis.n_modes, "full_order_steps": 0,
+             "offline_snapshot_steps": _fixed_steps(cfg)}
+    return _result(ctx, rec, timings, attrs, full, modes=basis.modes, pod_values=basis.values)
+
+
+def _adaptive_result(ctx: Context, out: ad.AdaptiveRun, attrs: dict, full):
+    sw = out.switches
+    attrs = {**attrs, "full_order_steps": out.full_order_steps, "n_updates": len(out.bases),
+             "max_switch_ke_jump": max((s.ke_jump for s in sw), default=0.0),
+             "max_switch_u_jump": max((s.u_jump for s in sw), default=0.0)}
+    extra = {"phase_start": np.array([p.start for p in out.phases]),
+             "phase_full_order": np.array([p.order == "full" for p in out.phases]),
+             "indicator": out.indicator}
+    units = {"extra/phase_start": "step", "extra/phase_full_order": "1", "extra/indicator": "step, 1"}
+    return _result(ctx, out.recording, out.timings, attrs, full, extra=extra, units=units)
+
+
+def run_adaptive(ctx: Context, setup, name: str, full, cycle_steps: int | None):
+    """Cyclic (cycle_steps given) or indicator-driven updates through the runner's `simulate`."""
+    cfg, a = ctx.config, ctx.config.adaptive
+    model = setup.model
+    cmap = dy.full_map(model)
+
+    def simulate(model, cmap, state, n_steps, recorder, label):
+        case = label.replace("/", "_").replace("@", "_")
+        return ctx.simulate(case, model, cmap, state, n_steps, recorder, label=label)
+
+    common = dict(n_snapshots=a.n_snapshots, n_modes=a.modes, simulate=simulate, label=name)
+    state = dy.initial_state(model, cmap)
+    if cycle_steps is not None:
+        out = ad.run_cyclic(model, state, cfg.time.steps, setup.recorder(), cycle_steps=cycle_steps, **common)
+        attrs = {"kind": "adaptive", "cycle_steps": cycle_steps, "n_modes": a.modes}
+    else:
+        out = ad.run_indicator(model, state, cfg.time.steps, setup.recorder(), tolerance=a.indicator_tolerance,
+                               **common)
+        attrs = {"kind": "adaptive_indicator", "indicator_tolerance": a.indicator_tolerance, "n_modes": a.modes}
+    return _adaptive_result(ctx, out, attrs, full)
+
+
+def yade_check(config, full) -> dict | None:
+    """Full-order tension run against the YADE fixture (same beam, load and dt), when it applies."""
+    if config.uniaxial.mode != "tension" or not YADE_TENSION.exists():
+        return None
+    ref = np.load(YADE_TENSION)
+    n = min(len(ref["stress"]), len(full.stress))
+    y_stress, y_strain = -ref["stress"][:n], ref["strain"][:n]
+    if not np.allclose(y_strain, full.strain[:n], rtol=1e-9, atol=1e-15):
+        return None
+    py, ey = peak(config, y_stress, y_strain)
+    p, e = peak(config, full.stress[:n], full.strain[:n])
+    return {"peak_stress_pa": p, "yade_peak_stress_pa": py, "strain_at_peak": e, "yade_strain_at_peak": ey,
+            "curve_l2_error": metrics.curve_l2_error(full.strain[:n], full.stress[:n], y_strain, y_stress),
+            "strain": y_strain, "stress": y_stress}
+
+
+def run(ctx: Context) -> str:
+    cfg = ctx.config
+    a = cfg.adaptive
+    setup = build_setup(cfg)
+    model = setup.model
+    full, snaps = run_full(ctx, setup)
+    results = {"full": full}
+    for m in a.fixed_modes:
+        name = f"rom_fixed_m{m}"
+        if not ctx.wanted(name):
+            continue
+        if not ctx.done(name):
+            basis = pod.pod_basis(snaps, np.asarray(model.free), n_modes=m)
+            ctx.write(name, run_fixed(ctx, setup, name, basis, full))
+        results[name] = ctx.read(name)
+    runs = [(f"adaptive_T{t}", t) for t in a.cycle_steps] + ([("adaptive_indicator", None)] if a.indicator else [])
+    for name, t in runs:
+        if not ctx.wanted(name):
+            continue
+        if not ctx.done(name):
+            ctx.write(name, run_adaptive(ctx, setup, name, full, t))
+        results[name] = ctx.read(name)
+    return _report(ctx, results, yade_check(cfg, full))
+
+
+def _report(ctx: Context, results: dict, yade: dict | None) -> str:
+    cfg = ctx.config
+    out, stem, mode = ctx.out_dir, cfg.name, cfg.uniaxial.mode
+    full = results["full"]
+    fixed = {n: r for n, r in results.items() if n.startswith("rom_fixed")}
+    adaptive = {n: r for n, r in results.items() if n.startswith("adaptive")}
+    ref = {"full": (full.strain, full.stress)}
+    if yade is not None:
+        ref["YADE (full order)"] = (yade["strain"], yade["stress"])
+    figs = [
+        plots.plot_stress_strain({**ref, **{n: (r.strain, r.stress) for n, r in fixed.items()}},
+                                 out / f"{stem}_fig12_fixed_basis.png",
+                                 title=f"{mode}: fixed bases (first {_fixed_steps(cfg)} steps) vs full order (Fig. 12)"),
+        plots.plot_stress_strain({"full": (full.strain, full.stress), **{n: (r.strain, r.stress) for n, r in adaptive.items()}},
+                                 out / f"{stem}_fig13_adaptive.png",
+                                 title=f"{mode}: adaptive mode updates vs full order (Fig. 13)"),
+        plots.plot_time_series(full.time, {n: np.abs(r.probe_displacement[:, 1]) for n, r in results.items()},
+                               out / f"{stem}_fig14_probe_uy.png", ylabel="|u_y| of P [m]",
+                               title=f"{mode}: |u_y| of probe P (Fig. 14)"),
+    ]
+    rows = [[n, r.attrs["peak_stress_pa"] / 1e6, r.attrs["strain_at_peak"] * 1e3,
+             r.attrs.get("peak_stress_error"), r.attrs.get("strain_at_peak_error"), r.attrs.get("curve_l2_error"),
+             r.attrs["full_order_steps"], r.attrs.get("n_updates"), r.wall_time_s] for n, r in results.items()]
+    table = report.markdown_table(["case", "peak stress [MPa]", "strain at peak [1e-3]", "peak error (rel.)",
+                                   "strain-at-peak error (rel.)", "curve L2 error vs full", "full-order steps",
+                                   "bases built", "wall s"], rows)
+    sections = [("Cases vs the full-order run", table, [])]
+    lines = ["", table]
+    if yade is not None:
+        text = (f"Full-order peak {yade['peak_stress_pa'] / 1e6:.6g} MPa at strain {yade['strain_at_peak']:.4g}; "
+                f"YADE {yade['yade_peak_stress_pa'] / 1e6:.6g} MPa at {yade['yade_strain_at_peak']:.4g}; "
+                f"curve L2 difference {yade['curve_l2_error']:.3g}.")
+        sections.append(("Full order vs YADE (tests/fixtures/yade_beam_tension.npz)", text, []))
+        lines += ["", text]
+    sections.append(("Figures", "Fig. 12 fixed bases, Fig. 13 adaptive updates, Fig. 14 |u_y| of P.", figs))
+    report.write_report(out / f"{stem}.md", f"Application 3: uniaxial {mode}", sections)
+    return "\n".join(lines)
+
+
+def _fixed_steps(config) -> int:
+    return min(config.adaptive.fixed_snapshot_steps, config.time.steps)

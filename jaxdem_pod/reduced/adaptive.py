@@ -1,0 +1,273 @@
+"""Adaptive mode updates: runs that switch between the full-order and the reduced-order model.
+
+Two schedules over the one leapfrog integrator (`dem.dynamics.simulate`; the reduced model is only
+another coordinate map, `rom.ReducedMap`):
+
+- cyclic (paper section 5.1, after Ceccato et al. 2018): cycles of T_cycle steps; the first N_s
+  steps of every cycle run full order and record the displacement field u_f(t) at every step (the
+  snapshots, paper Eq. 12), then the reduced model (Eqs. 20-22) with the POD basis of those
+  snapshots (Eqs. 17-18) runs to the end of the cycle;
+- indicator-driven (beyond the paper): the reduced model runs in short chunks; between chunks an
+  error indicator is evaluated and, when it passes a tolerance, the run goes back to full order for
+  N_s steps and the basis is rebuilt from those snapshots. The indicator is the growth of the mean
+  bond damage since the basis was built, Delta mean(omega) (dimensionless, from the damage record
+  every step already has): a basis of undamaged snapshots cannot represent the localised strain
+  of new cracks. (The mass-weighted fraction of the force outside the basis' span,
+  ||M^-1/2 (f - M Phi M_q^-1 Phi^T f)|| / ||M^-1/2 f||, was measured as well: it sits at 0.95-1.0
+  through the whole tension run, whatever the actual error, so it cannot drive updates.)
+
+Switching keeps the state continuous (`enter_reduced`, `leave_reduced`):
+
+- full -> reduced: the reference displacement is the switch-time field, u_ref = u(t_s), with q = 0,
+  so u is carried exactly. The velocity v(t_s - dt/2) is made part of the basis (one extra column,
+  orthogonalised against the POD modes), so its mass-weighted projection qdot = M_q^-1 Phi^T M v is
+  exact and so is the kinetic energy;
+- reduced -> full: u_f = u_ref + Phi q and v_f = Phi qdot (exact);
+- bond and contact histories are carried untouched, prescribed DOFs follow the loads in both models.
+
+Units: SI (m, s, kg, N, J). Steps count the model's base dt.
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Callable
+
+import jax.numpy as jnp
+import numpy as np
+
+from ..dem import dynamics as dy
+from ..pytree import replace
+from . import pod, rom
+
+# simulate(model, cmap, state, n_steps, recorder, label) -> (state, recording, timings); the app
+# passes its runner's `Context.simulate` (progress, blow-up guard), the default is `dy.simulate`.
+Simulate = Callable[..., tuple]
+
+
+def _plain_simulate(model, cmap, state, n_steps, recorder, label):
+    return dy.simulate(model, cmap, state, n_steps, recorder)
+
+
+@dataclasses.dataclass(frozen=True)
+class Switch:
+    """Continuity of one switch at base step `step`: relative jumps of the kinetic energy (J/J),
+    of the displacement field and of the velocity field (max-norm over the free DOFs, relative to
+    the field's max-norm before the switch)."""
+
+    step: int
+    direction: str  # "full->reduced" or "reduced->full"
+    ke_jump: float
+    u_jump: float
+    v_jump: float
+
+
+@dataclasses.dataclass(frozen=True)
+class Phase:
+    """One stretch of steps [start, start + steps) in one order; n_modes = 0 for full order."""
+
+    order: str  # "full" or "reduced"
+    start: int
+    steps: int
+    n_modes: int
+
+
+@dataclasses.dataclass
+class AdaptiveRun:
+    """Result of an adaptive run. recording: the phases' records concatenated (fields every
+    recorder.field_stride steps); indicator: [k, 2] rows (step, value) of the checks made."""
+
+    state: dy.State
+    recording: dy.Recording
+    phases: list[Phase]
+    switches: list[Switch]
+    timings: dict
+    indicator: np.ndarray
+    bases: list[pod.Basis]
+
+    @property
+    def full_order_steps(self) -> int:
+        return sum(p.steps for p in self.phases if p.order == "full")
+
+
+def _fields_at(model: dy.Model, cmap, state: dy.State):
+    """Displacement and half-step velocity fields [3N] of a state on the free DOFs (zero elsewhere)."""
+    free = model.free
+    return (jnp.where(free, cmap.displacement(state.q), 0.0), jnp.where(free, cmap.velocity(state.qdot), 0.0))
+
+
+def _jump(before, after) -> float:
+    scale = float(jnp.max(jnp.abs(before)))
+    diff = float(jnp.max(jnp.abs(after - before)))
+    return diff / scale if scale > 0 else diff
+
+
+def _switch(model, cmap_a, state_a, cmap_b, state_b, direction) -> Switch:
+    ua, va = _fields_at(model, cmap_a, state_a)
+    ub, vb = _fields_at(model, cmap_b, state_b)
+    ke_a, ke_b = float(cmap_a.kinetic_energy(state_a.qdot)), float(cmap_b.kinetic_energy(state_b.qdot))
+    ke_jump = abs(ke_b - ke_a) / ke_a if ke_a > 0 else abs(ke_b - ke_a)
+    return Switch(step=int(state_a.n), direction=direction, ke_jump=ke_jump, u_jump=_jump(ua, ub),
+                  v_jump=_jump(va, vb))
+
+
+def switch_basis(model: dy.Model, modes, velocity) -> np.ndarray:
+    """The POD modes [3N, m] with the velocity field [3N] appended as an orthonormal column.
+
+    The column is v minus its (Euclidean) projection onto the modes, normalised; it is left out
+    when v lies in their span already (relative remainder below 1e-10) or is zero.
+    """
+    phi = np.asarray(modes)
+    v = np.where(np.asarray(model.free), np.asarray(velocity), 0.0)
+    norm = np.linalg.norm(v)
+    if norm == 0:
+        return phi
+    # Two Gram-Schmidt passes: one leaves round-off of the size of the projection itself.
+    w = v / norm
+    for _ in range(2):
+        w = w - phi @ (phi.T @ w)
+    rest = np.linalg.norm(w)
+    return phi if rest < 1e-10 else np.concatenate([phi, (w / rest)[:, None]], axis=1)
+
+
+def enter_reduced(model: dy.Model, basis: pod.Basis, state: dy.State) -> tuple[rom.ReducedMap, dy.State, Switch]:
+    """Full-order state -> reduced model with u_ref = u(t_s), q = 0 and the switch velocity in the
+    basis (see the module docstring); returns the map, the reduced state and the switch's jumps."""
+    full = dy.full_map(model)
+    u, v = _fields_at(model, full, state)
+    rmap = rom.reduced_map(model, switch_basis(model, basis.modes, v), u_ref=u)
+    reduced = rom.reduced_state(model, rmap, state, full)
+    return rmap, reduced, _switch(model, full, state, rmap, reduced, "full->reduced")
+
+
+def leave_reduced(model: dy.Model, rmap: rom.ReducedMap, state: dy.State) -> tuple[dy.State, Switch]:
+    """Reduced state -> full order (u_f = u_ref + Phi q, v_f = Phi qdot), with the switch's jumps."""
+    full_state = rom.full_state_from_reduced(model, rmap, state)
+    return full_state, _switch(model, rmap, state, dy.full_map(model), full_state, "reduced->full")
+
+
+def _with_stride(recorder: dy.Recorder, stride: int) -> dy.Recorder:
+    return replace(recorder, field_stride=int(stride))
+
+
+def _keep_fields(rec: dy.Recording, stride: int) -> dy.Recording:
+    keep = rec.field_steps % stride == 0
+    return dataclasses.replace(rec, fields=rec.fields[keep], field_steps=rec.field_steps[keep])
+
+
+class _Runner:
+    """Bookkeeping shared by the schedules: phases, switches, records and timings."""
+
+    def __init__(self, model, state, recorder, simulate, n_modes, label):
+        self.model, self.state, self.recorder = model, state, recorder
+        self.simulate, self.n_modes, self.label = simulate, n_modes, label
+        self.stride = recorder.field_stride
+        self.parts: list[dy.Recording] = []
+        self.phases: list[Phase] = []
+        self.switches: list[Switch] = []
+        self.bases: list[pod.Basis] = []
+        self.timings = {"wall_time_s": 0.0, "compile_time_s": 0.0}
+        self.rmap = None  # the reduced map while in reduced order
+
+    @property
+    def step(self) -> int:
+        return int(self.state.n)
+
+    def _run(self, cmap, n_steps, stride, order, n_modes):
+        start = self.step
+        state, rec, timings = self.simulate(self.model, cmap, self.state, n_steps, _with_stride(self.recorder, stride),
+                                            f"{self.label}/{order}@{start}")
+        for key in self.timings:
+            self.timings[key] += float(timings.get(key, 0.0))
+        self.state = state
+        self.parts.append(rec)
+        if self.phases and self.phases[-1].order == order and self.phases[-1].n_modes == n_modes \
+                and self.phases[-1].start + self.phases[-1].steps == start:
+            last = self.phases[-1]
+            self.phases[-1] = dataclasses.replace(last, steps=last.steps + n_steps)
+        else:
+            self.phases.append(Phase(order, start, n_steps, n_modes))
+        return rec
+
+    def full_snapshots(self, n_steps: int) -> None:
+        """n_steps full-order steps recording the field at every step; then the basis of those
+        fields and the switch to reduced order (unless the run has ended)."""
+        if self.rmap is not None:
+            self.state, sw = leave_reduced(self.model, self.rmap, self.state)
+            self.switches.append(sw)
+            self.rmap = None
+        rec = self._run(dy.full_map(self.model), n_steps, 1, "full", 0)
+        self.parts[-1] = _keep_fields(rec, self.stride)
+        self._snapshots = rec.fields
+        return rec
+
+    def to_reduced(self) -> None:
+        n_modes = min(self.n_modes, self._snapshots.shape[0])
+        basis = pod.pod_basis(self._snapshots, np.asarray(self.model.free), n_modes=n_modes)
+        self.bases.append(basis)
+        self.rmap, self.state, sw = enter_reduced(self.model, basis, self.state)
+        self.switches.append(sw)
+
+    def reduced(self, n_steps: int) -> None:
+        # Field records at every multiple of the output stride inside this stretch: the stretch's
+        # own stride must divide both the output stride and its offset from the last multiple.
+        stride = math.gcd(self.stride, self.step % self.stride) or self.stride
+        rec = self._run(self.rmap, n_steps, stride, "reduced", int(self.rmap.basis.shape[1]))
+        self.parts[-1] = _keep_fields(rec, self.stride)
+        return rec
+
+    def finish(self, indicator=()) -> AdaptiveRun:
+        if self.rmap is not None:
+            self.state, sw = leave_reduced(self.model, self.rmap, self.state)
+            self.switches.append(sw)
+        return AdaptiveRun(state=self.state, recording=dy.Recording.concatenate(self.parts), phases=self.phases,
+                           switches=self.switches, timings=self.timings,
+                           indicator=np.asarray(indicator, float).reshape(-1, 2), bases=self.bases)
+
+
+def run_cyclic(model: dy.Model, state: dy.State, n_steps: int, recorder: dy.Recorder, *, cycle_steps: int,
+               n_snapshots: int, n_modes: int, simulate: Simulate = _plain_simulate,
+               label: str = "adaptive") -> AdaptiveRun:
+    """Cyclic mode updates (paper section 5.1): every cycle of `cycle_steps` steps starts with
+    `n_snapshots` full-order steps (snapshots every step), then runs reduced order with their
+    `n_modes`-mode POD basis (plus the switch velocity) to the end of the cycle. The run starts
+    and ends in full order (the returned state is a full-order state)."""
+    if not 1 <= n_snapshots <= cycle_steps:
+        raise ValueError(f"n_snapshots: must be in 1..cycle_steps = {cycle_steps} (got {n_snapshots})")
+    run = _Runner(model, state, recorder, simulate, n_modes, label)
+    done = 0
+    while done < n_steps:
+        in_cycle = min(cycle_steps, n_steps - done)
+        n_full = min(n_snapshots, in_cycle)
+        run.full_snapshots(n_full)
+        if in_cycle > n_full:
+            run.to_reduced()
+            run.reduced(in_cycle - n_full)
+        done += in_cycle
+    return run.finish()
+
+
+def run_indicator(model: dy.Model, state: dy.State, n_steps: int, recorder: dy.Recorder, *, n_snapshots: int,
+                  n_modes: int, tolerance: float, check_every: int = 30, simulate: Simulate = _plain_simulate,
+                  label: str = "indicator") -> AdaptiveRun:
+    """Indicator-driven mode updates: `n_snapshots` full-order steps build a basis, then reduced
+    order runs in chunks of `check_every` steps (a multiple of the recorder's field stride keeps
+    one compiled chunk shape); after each chunk the indicator, the growth of the mean bond damage
+    since the basis was built, is compared with `tolerance` and, when larger, the run returns to
+    full order for n_snapshots steps and rebuilds the basis from them. indicator rows: (step, value)."""
+    run = _Runner(model, state, recorder, simulate, n_modes, label)
+    checks = []
+    end = int(state.n) + n_steps
+    while run.step < end:
+        snap = run.full_snapshots(min(n_snapshots, end - run.step))
+        if run.step >= end:
+            break
+        built_at = float(snap.damage[-1, 0])
+        run.to_reduced()
+        while run.step < end:
+            rec = run.reduced(min(check_every, end - run.step))
+            value = float(rec.damage[-1, 0]) - built_at
+            checks.append((run.step, value))
+            if value > tolerance:
+                break
+    return run.finish(checks)

@@ -1,0 +1,124 @@
+"""Adaptive mode updates (reduced/adaptive.py) and Application 3's runner (app/uniaxial.py).
+
+The small specimen is the conftest block (489 spheres, |y| <= 0.05 m): face y = -0.05 fixed, face
+y = +0.05 pulled at 0.2 m/s (strain rate 2 1/s), so bonds near the loaded end damage within a few
+hundred steps.
+"""
+from pathlib import Path
+
+import h5py
+import numpy as np
+import pytest
+
+import jaxdem_pod  # noqa: F401  (float64)
+from jaxdem_pod.app.config import load_config
+from jaxdem_pod.app.experiments import run_experiment
+from jaxdem_pod.dem import dynamics as dy, loads as ld, model as md, specimen as sp
+from jaxdem_pod.reduced import adaptive as ad, pod
+
+from conftest import BEAM_DT
+
+ROOT = Path(__file__).resolve().parents[1]
+TOL = 1e-6  # relative jump allowed at a switch
+
+
+@pytest.fixture(scope="module")
+def pulled_block(block, material):
+    """(model, recorder, probe index) of the block in tension."""
+    fixed = sp.spheres_near_plane(block, "y", -0.05, 7e-3)
+    driven = sp.spheres_near_plane(block, "y", 0.05, 7e-3)
+    loads = ld.LoadBuilder(block.n_spheres).fix(fixed).constant_velocity(driven, (0.0, 0.2, 0.0)).build()
+    model, _ = md.build_model(block, material, loads, BEAM_DT)
+    probe = sp.nearest_sphere(block, (0.0, 0.0, 0.0))
+    return model, dy.make_recorder(block.n_spheres, [probe], [driven]), probe
+
+
+def _probe_u(model, cmap, state, probe):
+    u = np.where(np.asarray(model.free), np.asarray(cmap.displacement(state.q)), 0.0)
+    return u[3 * probe: 3 * probe + 3]
+
+
+def _rel(a, b):
+    return np.max(np.abs(a - b)) / np.max(np.abs(a))
+
+
+def test_switches_are_continuous(pulled_block):
+    """Kinetic energy and probe displacement carry over both switch directions (checked here
+    independently of the jumps the module measures), and every switch of a cyclic run is below
+    1e-6 relative."""
+    model, recorder, probe = pulled_block
+    full = dy.full_map(model)
+    state, rec, _ = dy.simulate(model, full, dy.initial_state(model, full), 60, dy.Recorder(
+        probe_dofs=recorder.probe_dofs, groups=recorder.groups, field_stride=1))
+    basis = pod.pod_basis(rec.fields, np.asarray(model.free), n_modes=8)
+    rmap, red, sw = ad.enter_reduced(model, basis, state)
+    ke_full, ke_red = float(full.kinetic_energy(state.qdot)), float(rmap.kinetic_energy(red.qdot))
+    assert ke_full > 0 and abs(ke_red - ke_full) / ke_full < TOL
+    assert _rel(_probe_u(model, full, state, probe), _probe_u(model, rmap, red, probe)) < TOL
+    assert sw.ke_jump < TOL and sw.u_jump < TOL and sw.v_jump < TOL
+
+    red, _, _ = dy.simulate(model, rmap, red, 40, recorder)
+    back, sw = ad.leave_reduced(model, rmap, red)
+    ke_red, ke_back = float(rmap.kinetic_energy(red.qdot)), float(full.kinetic_energy(back.qdot))
+    assert abs(ke_back - ke_red) / ke_red < TOL
+    assert _rel(_probe_u(model, rmap, red, probe), _probe_u(model, full, back, probe)) < TOL
+    assert sw.ke_jump < TOL and sw.u_jump < TOL
+
+    out = ad.run_cyclic(model, dy.initial_state(model, full), 300, recorder, cycle_steps=100, n_snapshots=30,
+                        n_modes=8)
+    assert len(out.switches) == 6 and out.full_order_steps == 90
+    assert [p.order for p in out.phases] == ["full", "reduced"] * 3
+    for s in out.switches:
+        assert s.ke_jump < TOL and s.u_jump < TOL, s
+    assert out.recording.steps.tolist() == list(range(300))
+    assert out.recording.field_steps.tolist() == list(range(0, 300, recorder.field_stride))
+
+
+def test_one_full_cycle_equals_the_full_run(pulled_block):
+    """T_cycle = N_s = all steps: the cyclic scheme is the full-order run."""
+    model, recorder, _ = pulled_block
+    full = dy.full_map(model)
+    ref_state, ref, _ = dy.simulate(model, full, dy.initial_state(model, full), 200, recorder)
+    out = ad.run_cyclic(model, dy.initial_state(model, full), 200, recorder, cycle_steps=200, n_snapshots=200,
+                        n_modes=5)
+    assert out.full_order_steps == 200 and not out.switches and not out.bases
+    np.testing.assert_allclose(out.recording.group_force, ref.group_force, rtol=1e-10, atol=1e-12)
+    np.testing.assert_allclose(out.recording.probe_displacement, ref.probe_displacement, rtol=1e-10, atol=1e-18)
+    np.testing.assert_allclose(out.recording.fields, ref.fields, rtol=1e-10, atol=1e-18)
+    np.testing.assert_array_equal(out.recording.field_steps, ref.field_steps)
+    np.testing.assert_allclose(np.asarray(out.state.q), np.asarray(ref_state.q), rtol=1e-10, atol=1e-18)
+
+
+def test_indicator_updates_follow_damage(pulled_block):
+    """A zero tolerance rebuilds the basis as soon as damage grows; an infinite one never does."""
+    model, recorder, _ = pulled_block
+    full = dy.full_map(model)
+    kw = dict(n_snapshots=20, n_modes=6, check_every=20)
+    never = ad.run_indicator(model, dy.initial_state(model, full), 200, recorder, tolerance=np.inf, **kw)
+    eager = ad.run_indicator(model, dy.initial_state(model, full), 200, recorder, tolerance=0.0, **kw)
+    assert never.full_order_steps == 20 and len(never.bases) == 1
+    assert eager.full_order_steps > 20 and len(eager.bases) > 1
+    assert np.all(never.indicator[:, 1] >= 0)
+    for s in eager.switches:
+        assert s.ke_jump < TOL and s.u_jump < TOL, s
+
+
+def test_uniaxial_smoke(tmp_path):
+    """60 steps of the tension experiment with small adaptive settings: cases, stress, strain."""
+    overrides = ["time.steps=60", "adaptive.cycle_steps=[30]", "adaptive.n_snapshots=10",
+                 "adaptive.fixed_snapshot_steps=20", "adaptive.modes=5", "adaptive.fixed_modes=[5]"]
+    cfg = load_config(ROOT / "experiments" / "uniaxial_tension.toml", overrides)
+    path = run_experiment(cfg, tmp_path, progress=False)
+    expected = ["full", "rom_fixed_m5", "adaptive_T30", "adaptive_indicator"]
+    with h5py.File(path, "r") as f:
+        cases = f["cases"] if "cases" in f else f
+        for name in expected:
+            assert name in cases, list(cases)
+            g = cases[name]
+            assert g["stress"].shape == (60,) and g["strain"].shape == (60,)
+            assert np.all(np.diff(g["strain"][()]) > 0)
+            for key in ("peak_stress_pa", "strain_at_peak", "full_order_steps"):
+                assert key in g.attrs
+        assert cases["adaptive_T30"].attrs["full_order_steps"] == 20
+        assert cases["full"]["stress"][10] > 0  # tension positive
+    assert (tmp_path / "uniaxial_tension.md").exists()

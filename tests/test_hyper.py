@@ -1,0 +1,109 @@
+"""Hyper-reduction (ECSW over CPM slots, reduced.hyper): exactness at tolerance 0, the NNLS fit,
+and a sampled run close to the plain reduced one on a small driven block of the beam."""
+import numpy as np
+import pytest
+import scipy.optimize
+
+import jaxdem_pod  # noqa: F401  (float64)
+from jaxdem_pod.dem import cpm, dynamics as dy, loads as ld, model as md, specimen as sp
+from jaxdem_pod.reduced import hyper, pod, rom
+
+from conftest import BEAM_DT, sub_block
+
+N_STEPS = 400
+STRIDE = 10
+
+
+@pytest.fixture(scope="module")
+def case(beam, material):
+    """Block |y| <= 0.03 m: face y = -0.03 fixed, y = +0.03 driven (3e-5 m, 2.5 kHz, along (1, 0, 1));
+    6-mode basis from a damped (0.3) run; the plain undamped reduced run and its training replay."""
+    spec = sub_block(beam, 0.03)
+    n = spec.n_spheres
+    fixed = sp.spheres_near_plane(spec, "y", -0.03, 7e-3)
+    driven = sp.spheres_near_plane(spec, "y", 0.03, 7e-3)
+    loads = ld.LoadBuilder(n).fix(fixed).sine(driven, (1.0, 0.0, 1.0), 3e-5, 2.5e3).build()
+    model, _ = md.build_model(spec, material, loads, BEAM_DT, damping=0.0)
+    damped = md.model_with_damping(model, 0.3)
+    fm = dy.full_map(damped)
+    _, snaps, _ = dy.simulate(damped, fm, dy.initial_state(damped, fm), 300, dy.make_recorder(n, field_stride=5))
+    basis = pod.pod_basis(snaps.fields, np.asarray(model.free), n_modes=6)
+    rmap = rom.reduced_map(model, basis)
+    probe = sp.nearest_sphere(spec, (0.0, 0.0, 0.0))
+    rec = dy.make_recorder(n, [probe], [driven], field_stride=STRIDE)
+    _, plain, _ = dy.simulate(model, rmap, dy.initial_state(model, rmap), N_STEPS, rec)
+    g = hyper.training_contributions(model, rmap, rmap.basis, dy.initial_state(model, rmap), N_STEPS, 5)
+    return dict(model=model, rmap=rmap, probe=probe, rec=rec, plain=plain, g=g)
+
+
+def _hyper_run(case, sampling):
+    sub = hyper.sub_model(case["model"], case["rmap"], sampling, [case["probe"]])
+    _, rec, _ = dy.simulate(sub.model, sub.cmap, dy.initial_state(sub.model, sub.cmap), N_STEPS,
+                            sub.recorder(case["rec"]))
+    return sub, rec, hyper.full_fields(case["model"], case["rmap"], sub, rec)
+
+
+def test_contributions_sum_to_reduced_force(case, rng):
+    """sum_e g_e = Phi^T f (paper Eq. 22) at a random displacement."""
+    model, rmap = case["model"], case["rmap"]
+    u = rng.normal(scale=1e-6, size=3 * model.n_spheres)
+    state = dy.initial_state(model, rmap)
+    f, _, _, (ob, oc) = dy.internal_force(model, u, 0 * u, model.dt, state.bonds, state.contacts, 0)
+    g = (np.asarray(hyper.slot_contributions(rmap.basis, model.bonds, ob.force)).sum(0)
+         + np.asarray(hyper.slot_contributions(rmap.basis, model.contacts, oc.force)).sum(0))
+    np.testing.assert_allclose(g, np.asarray(rmap.basis.T @ f), rtol=1e-12, atol=1e-12 * np.abs(g).max())
+
+
+def test_tolerance_zero_reproduces_plain_reduced_run(case):
+    """All slots at unit weight: the sub-model run is the plain reduced run to round-off."""
+    sampling = hyper.fit_weights(case["g"], 0.0)
+    assert sampling.slots.size == case["g"].shape[1] and np.all(sampling.weights == 1.0)
+    _, rec, fields = _hyper_run(case, sampling)
+    plain = case["plain"]
+    scale = np.abs(plain.fields).max()
+    np.testing.assert_allclose(fields, plain.fields, rtol=0, atol=1e-10 * scale)
+    for name in ("probe_displacement", "kinetic_energy", "bond_energy", "group_force"):
+        ref = getattr(plain, name)
+        np.testing.assert_allclose(getattr(rec, name), ref, rtol=0, atol=1e-10 * np.abs(ref).max(), err_msg=name)
+
+
+def test_nnls_fit_meets_tolerance(case):
+    """The ECSW fit reproduces the training reduced forces to the tolerance with few, non-negative weights."""
+    g = case["g"]
+    t, s, m = g.shape
+    a = np.transpose(g, (0, 2, 1)).reshape(t * m, s)
+    b = a.sum(axis=1)
+    for tol in (1e-2, 1e-3):
+        sampling = hyper.fit_weights(g, tol)
+        assert np.all(sampling.weights > 0)
+        res = np.linalg.norm(a[:, sampling.slots] @ sampling.weights - b) / np.linalg.norm(b)
+        assert res <= tol * (1 + 1e-9)
+        assert sampling.residual == pytest.approx(res, rel=1e-6)
+        assert sampling.slots.size < s / 4
+
+
+def test_sparse_nnls_matches_scipy_optimum(rng):
+    """Run to the end (tolerance 0) it is Lawson-Hanson: the optimum of scipy's nnls; with b in the
+    cone of a few columns it stops at the tolerance."""
+    a = rng.normal(size=(40, 120))
+    b = rng.normal(size=40)
+    w, res = hyper.sparse_nnls(a, b, 0.0)
+    w_ref, r_ref = scipy.optimize.nnls(a, b)
+    assert np.all(w >= 0)
+    assert res * np.linalg.norm(b) == pytest.approx(r_ref, rel=1e-8)
+    w_true = np.zeros(120)
+    w_true[[3, 17, 60, 99]] = [1.0, 2.0, 0.5, 3.0]
+    w, res = hyper.sparse_nnls(np.abs(a), np.abs(a) @ w_true, 1e-10)
+    assert res <= 1e-10 and np.count_nonzero(w) <= 40
+
+
+def test_sampled_run_close_to_plain_reduced_run(case):
+    """ECSW at tolerance 1e-3: a fraction of the bonds, fields and probe within 1% of the plain reduced run,
+    and the kinetic energy (which includes the prescribed spheres) bounded like the plain one's."""
+    sampling = hyper.fit_weights(case["g"], 1e-3)
+    sub, rec, fields = _hyper_run(case, sampling)
+    plain = case["plain"]
+    assert sub.n_bonds < case["model"].bonds.size / 4
+    assert np.abs(fields - plain.fields).max() < 1e-2 * np.abs(plain.fields).max()
+    assert np.abs(rec.probe_displacement - plain.probe_displacement).max() < 1e-2 * np.abs(plain.probe_displacement).max()
+    assert rec.kinetic_energy.max() < 1.1 * plain.kinetic_energy.max()
