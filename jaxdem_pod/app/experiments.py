@@ -102,6 +102,9 @@ class Context:
             state = jax.tree.unflatten(jax.tree.structure(state), [jax.numpy.asarray(v) for v in leaves])
             parts.append(_recording_from(arrays["recording"]))
             done = int(attrs["done"])
+            if contacts is not None and "contacts" in arrays:
+                model = contacts.restore(model, arrays["contacts"]["pairs"], arrays["contacts"]["u_at_build"],
+                                         int(attrs["contact_capacity"]))
         every = self.config.run.checkpoint_every
         bar = tqdm(total=n_steps, initial=done, desc=label or case, unit="step", disable=not self.progress,
                    file=sys.stderr, dynamic_ncols=True, leave=True)
@@ -113,9 +116,14 @@ class Context:
             chunks[0] += 1
             if every and chunks[0] % every == 0 and done + info.done < n_steps:
                 rec = dy.Recording.concatenate(parts)
-                io.save_checkpoint(self.writer, case, {
-                    "state": {f"{i:04d}": np.asarray(v) for i, v in enumerate(jax.tree.leaves(info.state))},
-                    "recording": _recording_arrays(rec)}, {"done": done + info.done})
+                arrays = {"state": {f"{i:04d}": np.asarray(v) for i, v in enumerate(jax.tree.leaves(info.state))},
+                          "recording": _recording_arrays(rec)}
+                attrs = {"done": done + info.done}
+                if contacts is not None:
+                    # The late-contact candidates (and so the slot capacity) may have been rebuilt.
+                    arrays["contacts"] = {"pairs": contacts.candidates.pairs, "u_at_build": contacts.candidates.u_at_build}
+                    attrs["contact_capacity"] = contacts.candidates.capacity
+                io.save_checkpoint(self.writer, case, arrays, attrs)
 
         ke_limit = self._ke_limit(model)
         try:

@@ -17,6 +17,8 @@ This avoids the cancellation of two nearly equal lengths (cpm-law 11.13).
 """
 from __future__ import annotations
 
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -301,11 +303,281 @@ def cpm_law(const: ContactConstants, opts: LawOptions, material: CpmMaterial, sl
 
 
 def slot_elastic_energy(const: ContactConstants, slots: Slots, hist: SlotHistory, out: SlotOutputs):
-    """Recoverable energy stored in each slot, J [S]: A L0 (sigmaN e / 2 + |sigmaT|^2 / (2 G)).
+    """Recoverable energy stored in each slot, J [S]: A L0 (sigmaN e / 2 + |sigmaT|^2 / (2 G alpha)).
 
-    With damage this is the secant (unloading) energy; plastic work is not included.
+    The shear strain grows by alpha du / L0 with alpha = (r_i + r_j) / d (cpm-law 3.4), so a shear
+    displacement du stores |sigmaT|^2 / (2 G alpha) per unit volume, not / (2 G). With damage this is
+    the secant (unloading) energy; plastic work is not included.
     """
-    e = out.eps_n - hist.eps_n_pl
+    return jnp.where(out.active, _elastic_energy(const, slots.area, hist.l0, slots.r_sum, hist.eps_n_pl, out), 0.0)
+
+
+def _elastic_energy(const, area, l0, r_sum, eps_n_pl, out):
+    e = out.eps_n - eps_n_pl
     sig = out.sigma_n + const.prestress
-    energy = slots.area * hist.l0 * (0.5 * sig * e + 0.5 * _dot(out.sigma_t, out.sigma_t) / const.shear)
-    return jnp.where(out.active, energy, 0.0)
+    d = l0 * (1.0 + out.eps_n - const.prestress / const.young)
+    shear = _dot3(out.sigma_t, out.sigma_t) if isinstance(out.sigma_t, tuple) else _dot(out.sigma_t, out.sigma_t)
+    return area * l0 * (0.5 * sig * e + 0.5 * shear * d / (r_sum * const.shear))
+
+
+# ------------------------------------------------------------------------------------------------
+# Permanent bonds: the fast path of the law for bonds that can never be removed.
+#
+# With dam_law 1 (or never_damage) omega < 1 always, so a cohesive bond with omega_threshold >= 1
+# is never removed, and a bond that is never removed is never re-created: `created`, `removed`
+# and every where-mask on them are constant. `cpm_law` then reduces, operation for operation, to
+# `permanent_bond_law` below, which keeps only the live arithmetic and stores vectors as [3, S]
+# (structure of arrays) so that XLA:CPU fuses the whole law into one vectorised loop over S.
+# Up to one reciprocal replacing divisions by d, the floating-point operations are those of
+# `cpm_law`; tests/test_fast_bonds.py checks the two against each other.
+
+
+@pytree_dataclass
+class BondState:
+    """History of permanent bonds in structure-of-arrays layout: vectors are (x, y, z) tuples of [S]."""
+
+    n_prev: jax.Array
+    eps_t: jax.Array
+    eps_t_pl: jax.Array
+    kappa: jax.Array
+    eps_n_pl: jax.Array
+
+
+@pytree_dataclass
+class PermanentBonds:
+    """Per-chunk constants of the permanent-bond kernel.
+
+    sep0 (x, y, z) of [S] (m), l0 [S] (m), r_sum [S] (m), area [S] (m^2), i, j [S]; table [K, N] slot index
+    and sign [K, N] (+1 for the i side, -1 for the j side, 0 for padding) of the bonds of each
+    sphere, in the order `jax.ops.segment_sum` adds them, so that assembling by gathers reproduces
+    the scatter-add bit for bit. The static flags drop branches that are constant for the run.
+    """
+
+    i: jax.Array
+    j: jax.Array
+    sep0: jax.Array
+    l0: jax.Array
+    r_sum: jax.Array
+    area: jax.Array
+    table: jax.Array
+    sign: jax.Array
+    cap: bool = static_field(default=True)
+    xi: bool = static_field(default=True)
+    prestress: bool = static_field(default=True)
+    contacts: bool = static_field(default=True)
+
+
+@dataclasses.dataclass(frozen=True)
+class BondFastPath:
+    """Static description of a run's permanent bonds (hashable: a jit static argument).
+
+    degree: most bonds on one sphere; cap, xi, prestress: whether the compressive cap, the shear
+    contribution to the equivalent strain and the isotropic prestress can be nonzero; contacts:
+    whether any late-contact slot is real (all padding: the contact law is skipped).
+    """
+
+    degree: int
+    cap: bool
+    xi: bool
+    prestress: bool
+    contacts: bool = True
+
+
+def _concrete(x):
+    try:
+        return np.asarray(x)
+    except (TypeError, jax.errors.ConcretizationTypeError, jax.errors.TracerArrayConversionError):
+        return None
+
+
+def bond_fast_path(material: CpmMaterial, opts: LawOptions, const: ContactConstants, slots: Slots,
+                   hist: SlotHistory, n_spheres: int) -> BondFastPath | None:
+    """Host side: the fast-path description when the bonds are permanent, else None.
+
+    Permanent: dam_law 1 or never_damage (omega < 1), omega_threshold >= 1, and a history in
+    which every bond is live and cohesive with w0 = 0 (bonds made at step 0, never broken).
+    Any traced (non-concrete) input gives None, i.e. the general law.
+    """
+    thr, active, cohesive, w0 = (_concrete(a) for a in (opts.omega_threshold, hist.active, hist.cohesive, hist.w0))
+    if thr is None or active is None or cohesive is None or w0 is None or slots.size == 0:
+        return None
+    if not ((material.dam_law == 1 or material.never_damage) and float(thr) >= 1.0):
+        return None
+    if not (active.all() and cohesive.all() and not w0.any()):
+        return None
+    soft, xi, pre = (_concrete(a) for a in (opts.eps_soft, const.xi, const.prestress))
+    idx = np.concatenate([np.asarray(slots.i), np.asarray(slots.j)])
+    degree = int(np.bincount(idx, minlength=n_spheres).max(initial=0))
+    return BondFastPath(degree=degree, cap=soft is None or bool(np.any(soft < 0)),
+                        xi=xi is None or bool(np.any(xi != 0)), prestress=pre is None or bool(np.any(pre != 0)))
+
+
+def sphere_table(slots: Slots, n_spheres: int, degree: int):
+    """[K, N] slot index and sign of every sphere's bonds (jit-safe; K = degree static).
+
+    Entries follow segment_sum's order over the concatenation (i sides, then j sides).
+    """
+    s = slots.i.shape[0]
+    idx = jnp.concatenate([slots.i, slots.j])
+    slot = jnp.concatenate([jnp.arange(s), jnp.arange(s)])
+    sign = jnp.concatenate([jnp.ones(s), -jnp.ones(s)])
+    order = jnp.argsort(idx, stable=True)
+    idx_s = idx[order]
+    first = jnp.searchsorted(idx_s, idx_s, side="left")
+    rank = jnp.arange(2 * s) - first
+    table = jnp.zeros((degree, n_spheres), jnp.int32).at[rank, idx_s].set(slot[order].astype(jnp.int32))
+    sgn = jnp.zeros((degree, n_spheres)).at[rank, idx_s].set(sign[order])
+    return table, sgn
+
+
+def host_sphere_table(slots: Slots, n_spheres: int, degree: int):
+    """`sphere_table` computed with numpy (host side), for large runs where a sort per chunk costs."""
+    i, j = np.asarray(slots.i), np.asarray(slots.j)
+    s = i.shape[0]
+    idx = np.concatenate([i, j])
+    slot = np.concatenate([np.arange(s), np.arange(s)])
+    sign = np.concatenate([np.ones(s), -np.ones(s)])
+    order = np.argsort(idx, kind="stable")
+    idx_s = idx[order]
+    rank = np.arange(2 * s) - np.searchsorted(idx_s, idx_s, side="left")
+    table = np.zeros((degree, n_spheres), np.int32)
+    sgn = np.zeros((degree, n_spheres))
+    table[rank, idx_s] = slot[order]
+    sgn[rank, idx_s] = sign[order]
+    return jnp.asarray(table), jnp.asarray(sgn)
+
+
+def permanent_bonds(slots: Slots, hist: SlotHistory, n_spheres: int, spec: BondFastPath,
+                    table=None) -> PermanentBonds:
+    """Kernel constants from bond slots and their permanent history; jit-safe. table: the result
+    of `sphere_table` / `host_sphere_table` if already made."""
+    table, sgn = sphere_table(slots, n_spheres, spec.degree) if table is None else table
+    return PermanentBonds(i=slots.i, j=slots.j, sep0=_split(slots.sep0), l0=hist.l0, r_sum=slots.r_sum,
+                          area=slots.area, table=table, sign=sgn, cap=spec.cap, xi=spec.xi,
+                          prestress=spec.prestress, contacts=spec.contacts)
+
+
+def _split(a):
+    return tuple(a[:, c] for c in range(3))
+
+
+def to_bond_state(hist: SlotHistory) -> BondState:
+    return BondState(n_prev=_split(hist.n_prev), eps_t=_split(hist.eps_t), eps_t_pl=_split(hist.eps_t_pl),
+                     kappa=hist.kappa, eps_n_pl=hist.eps_n_pl)
+
+
+def from_bond_state(hist: SlotHistory, b: BondState) -> SlotHistory:
+    """The SlotHistory of permanent bonds after a run: `hist` (active, cohesive, l0, w0 unchanged)
+    with the evolved fields of `b`."""
+    return SlotHistory(active=hist.active, cohesive=hist.cohesive, l0=hist.l0, w0=hist.w0,
+                       n_prev=jnp.stack(b.n_prev, axis=1), eps_t=jnp.stack(b.eps_t, axis=1),
+                       eps_t_pl=jnp.stack(b.eps_t_pl, axis=1), kappa=b.kappa,
+                       eps_n_pl=b.eps_n_pl)
+
+
+@pytree_dataclass
+class BondOutputs:
+    """Per-bond results of `permanent_bond_law`: force on sphere i (x, y, z) of [S] (N) and what
+    the recorders use."""
+
+    force: jax.Array
+    eps_n: jax.Array
+    sigma_n: jax.Array
+    sigma_t: tuple  # (x, y, z) of [S]
+    omega: jax.Array
+
+
+def _cross(a, b):
+    # Same operation order as jnp.cross, so results match cpm_law bitwise.
+    return (a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0])
+
+
+def _dot3(a, b):
+    return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+
+
+def permanent_bond_law(const: ContactConstants, opts: LawOptions, material: CpmMaterial, pb: PermanentBonds,
+                       hist: BondState, w, dv, dt_over_l0) -> tuple[BondOutputs, BondState]:
+    """`cpm_law` for permanent bonds (see above). w, dv: (x, y, z) of [S] (m, m/s); dt_over_l0 =
+    dt / l0 [S]. Divisions by d go through one reciprocal (results differ from `cpm_law` by ulps)."""
+    sep = tuple(pb.sep0[c] + w[c] for c in range(3))
+    d = jnp.sqrt(_dot3(sep, sep))
+    inv_d = 1.0 / d
+    n = tuple(sep[c] * inv_d for c in range(3))
+    l0 = pb.l0
+    # s_ref = sep0 and dw = w because w0 = 0 for permanent bonds.
+    eps_n = (2.0 * _dot3(pb.sep0, w) + _dot3(w, w)) / ((d + l0) * l0)
+
+    n_prev = hist.n_prev
+    t = _cross(n_prev, n)
+    eps_t0 = hist.eps_t
+    ct = _cross(eps_t0, t)
+    eps_t = tuple(eps_t0[c] - ct[c] for c in range(3))
+    alpha = pb.r_sum * inv_d
+    rel = tuple(alpha * dv[c] for c in range(3))
+    rn = _dot3(n, rel)
+    rel_t = tuple(rel[c] - rn * n[c] for c in range(3))
+    eps_t = tuple(eps_t[c] + dt_over_l0 * rel_t[c] for c in range(3))
+
+    E, G = const.young, const.shear
+    if pb.prestress:
+        eps_n = eps_n + const.prestress / E
+    eps_n_pl = hist.eps_n_pl
+    e = eps_n - eps_n_pl
+    e_pos = jnp.maximum(e, 0.0)
+    if pb.xi:
+        xi = const.xi
+        eps_eq = jnp.where(xi == 0, e_pos,
+                           _safe_norm(jnp.stack([e_pos, xi * eps_t[0], xi * eps_t[1], xi * eps_t[2]], axis=-1)))
+    else:
+        eps_eq = e_pos
+    kappa = jnp.maximum(hist.kappa, eps_eq)
+    omega = damage(kappa, const, material.dam_law, material.never_damage)
+    sigma_n = jnp.where(e > 0, (1.0 - omega) * E * e, E * e)
+
+    if pb.cap:
+        sigma_soft = E * (opts.eps_soft + opts.rel_kn_soft * (e - opts.eps_soft))
+        capped = (opts.eps_soft < 0) & (e < opts.eps_soft) & (sigma_soft > sigma_n)
+        eps_n_pl = jnp.where(capped, eps_n_pl + (sigma_n - sigma_soft) / E, eps_n_pl)
+        sigma_n = jnp.where(capped, sigma_soft, sigma_n)
+
+    pl0 = hist.eps_t_pl
+    trial = tuple(G * (eps_t[c] - pl0[c]) for c in range(3))
+    y = jnp.maximum(0.0, const.cohesion * (1.0 - omega) - sigma_n * const.tan_phi)
+    s2 = _dot3(trial, trial)
+    pos = s2 > 0
+    s_norm = jnp.where(pos, jnp.sqrt(jnp.where(pos, s2, 1.0)), 0.0)
+    yielding = s_norm > y
+    k = jnp.where(yielding, y / jnp.where(yielding, s_norm, 1.0), 1.0)
+    sigma_t = tuple(k * trial[c] for c in range(3))
+    kk = (1.0 - k) / G
+    eps_t_pl = tuple(jnp.where(yielding, pl0[c] + sigma_t[c] * kk, pl0[c]) for c in range(3))
+    if pb.prestress:
+        sigma_n = sigma_n - const.prestress
+
+    force = tuple(pb.area * (sigma_n * n[c] + sigma_t[c]) for c in range(3))
+    new = BondState(n_prev=n, eps_t=eps_t, eps_t_pl=eps_t_pl, kappa=kappa, eps_n_pl=eps_n_pl)
+    out = BondOutputs(force=force, eps_n=eps_n, sigma_n=sigma_n, sigma_t=sigma_t, omega=omega)
+    return out, new
+
+
+def assemble_bonds(pb: PermanentBonds, force):
+    """Sphere forces [N, 3] from bond forces on i ((x, y, z) of [S]): +F on i, -F on j, by gathers.
+
+    Summed in the table's order, starting from 0 as segment_sum does, so the result is bitwise the
+    scatter-add's.
+    """
+    acc = jnp.zeros(pb.table.shape[1:], force[0].dtype)
+    out = []
+    for c in range(3):
+        fc = force[c]
+        acc_c = acc
+        for k in range(pb.table.shape[0]):
+            acc_c = acc_c + pb.sign[k] * fc[pb.table[k]]
+        out.append(acc_c)
+    return jnp.stack(out, axis=1)
+
+
+def permanent_bond_energy(const: ContactConstants, pb: PermanentBonds, hist: BondState, out: BondOutputs):
+    """`slot_elastic_energy` of permanent bonds, J [S]."""
+    return _elastic_energy(const, pb.area, pb.l0, pb.r_sum, hist.eps_n_pl, out)

@@ -116,9 +116,16 @@ class Recorder:
 
 def make_recorder(n_spheres: int, probes=(), groups=(), field_stride: int = 10, energy: bool = True) -> Recorder:
     probes = np.asarray(probes, np.int64).reshape(-1)
+    if probes.size and (probes.min() < 0 or probes.max() >= n_spheres):
+        raise ValueError(f"probe: sphere index out of range 0..{n_spheres - 1} (got {probes.tolist()})")
     w = np.zeros((len(groups), n_spheres))
     for g, members in enumerate(groups):
-        w[g, np.asarray(members, np.int64)] = 1.0
+        members = np.asarray(members, np.int64).reshape(-1)
+        if members.size == 0:
+            raise ValueError(f"group {g}: empty sphere group")
+        if members.min() < 0 or members.max() >= n_spheres:
+            raise ValueError(f"group {g}: sphere index out of range 0..{n_spheres - 1}")
+        w[g, members] = 1.0
     if field_stride < 1:
         raise ValueError(f"field_stride: must be >= 1 (got {field_stride})")
     return Recorder(probe_dofs=jnp.asarray(3 * probes[:, None] + np.arange(3)[None, :], jnp.int32),
@@ -143,18 +150,42 @@ def _assemble(n, slots_list, outs):
     return jax.ops.segment_sum(val, idx, num_segments=n)
 
 
-def internal_force(model: Model, u, v, dt, bonds: cpm.SlotHistory, contacts: cpm.SlotHistory, step):
+def internal_force(model: Model, u, v, dt, bonds, contacts: cpm.SlotHistory, step, *,
+                   bond_kernel: cpm.PermanentBonds | None = None):
     """Bond and contact forces on every sphere, flattened [3N] (N), with the updated histories.
 
     u: displacements [3N] (m) at this step; v: velocities [3N] (m/s) of the half step before it.
+    With `bond_kernel` (see `cpm.permanent_bond_law`) the bonds take the permanent-bond fast path:
+    `bonds` is then a `cpm.BondState` and the bond outputs a `cpm.BondOutputs`.
     """
     n = model.n_spheres
     u3, v3 = u.reshape(n, 3), v.reshape(n, 3)
     const = contact_constants(model)
-    out_b, bonds = _slot_force(model, const, model.bonds, bonds, u3, v3, dt, step)
-    out_c, contacts = _slot_force(model, const, model.contacts, contacts, u3, v3, dt, step)
-    f = _assemble(n, (model.bonds, model.contacts), (out_b, out_c))
+    if bond_kernel is None:
+        out_b, bonds = _slot_force(model, const, model.bonds, bonds, u3, v3, dt, step)
+        out_c, contacts = _slot_force(model, const, model.contacts, contacts, u3, v3, dt, step)
+        f = _assemble(n, (model.bonds, model.contacts), (out_b, out_c))
+        return f.reshape(-1), bonds, contacts, (out_b, out_c)
+    pb = bond_kernel
+    w = tuple(u3[:, c][pb.j] - u3[:, c][pb.i] for c in range(3))
+    dv = tuple(v3[:, c][pb.j] - v3[:, c][pb.i] for c in range(3))
+    out_b, bonds = cpm.permanent_bond_law(const, model.law, model.material, pb, bonds, w, dv, dt / pb.l0)
+    f = cpm.assemble_bonds(pb, out_b.force)
+    if pb.contacts:
+        out_c, contacts = _slot_force(model, const, model.contacts, contacts, u3, v3, dt, step)
+        f = f + _assemble(n, (model.contacts,), (out_c,))
+    else:
+        # Only inert padding slots (r_sum = 0): they can never become live, so the law is skipped.
+        out_c = _inert_outputs(model.contacts)
     return f.reshape(-1), bonds, contacts, (out_b, out_c)
+
+
+def _inert_outputs(slots: cpm.Slots) -> cpm.SlotOutputs:
+    z = jnp.zeros(slots.size)
+    z3 = jnp.zeros((slots.size, 3))
+    f = jnp.zeros(slots.size, bool)
+    return cpm.SlotOutputs(force=z3, eps_n=z, sigma_n=z, sigma_t=z3, omega=jnp.ones(slots.size), active=f,
+                           removed=f, created=f)
 
 
 def local_damping(a, qdot, dt, damping):
@@ -175,15 +206,19 @@ def _prescribed(model: Model, t, dt):
     return up, (uf - up) / dt, (uf - um) / (2 * dt), (uf - 2 * up + um) / (dt * dt)
 
 
-def leapfrog_step(model: Model, cmap, recorder: Recorder, k: int, state: State):
-    """Advance one step of size k * model.dt; returns the new state and this step's records."""
+def leapfrog_step(model: Model, cmap, recorder: Recorder, k: int, state: State, *,
+                  bond_kernel: cpm.PermanentBonds | None = None):
+    """Advance one step of size k * model.dt; returns the new state and this step's records.
+
+    `bond_kernel`: see `internal_force` (state.bonds is then a `cpm.BondState`)."""
     dt = k * model.dt
     t = state.n * model.dt
     free = model.free
     up, vp_half, vp_on, ap = _prescribed(model, t, dt)
     u = jnp.where(free, cmap.displacement(state.q), up)
     v = jnp.where(free, cmap.velocity(state.qdot), vp_half)
-    f, bonds, contacts, (out_b, out_c) = internal_force(model, u, v, dt, state.bonds, state.contacts, state.n)
+    f, bonds, contacts, (out_b, out_c) = internal_force(model, u, v, dt, state.bonds, state.contacts, state.n,
+                                                        bond_kernel=bond_kernel)
     a = local_damping(cmap.accelerate(cmap.project(f)), state.qdot, dt, model.damping)
     qdot = state.qdot + dt * a
     q = state.q + dt * qdot
@@ -203,14 +238,30 @@ def leapfrog_step(model: Model, cmap, recorder: Recorder, k: int, state: State):
     }
     if recorder.energy:
         const = contact_constants(model)
-        rec["bond_energy"] = (jnp.sum(cpm.slot_elastic_energy(const, model.bonds, bonds, out_b))
-                              + jnp.sum(cpm.slot_elastic_energy(const, model.contacts, contacts, out_c)))
+        e_c = jnp.sum(cpm.slot_elastic_energy(const, model.contacts, contacts, out_c))
+        if bond_kernel is None:
+            e_b = jnp.sum(cpm.slot_elastic_energy(const, model.bonds, bonds, out_b))
+        else:
+            e_b = jnp.sum(cpm.permanent_bond_energy(const, bond_kernel, bonds, out_b))
+        rec["bond_energy"] = e_b + e_c
     return State(q=q, qdot=qdot, bonds=bonds, contacts=contacts, n=state.n + k), rec
 
 
-def _run_blocks(model, cmap, recorder, k, n_blocks, block, state):
-    """n_blocks x block steps; the displacement field is recorded at the start of every block."""
-    step = functools.partial(leapfrog_step, model, cmap, recorder, k)
+def _run_blocks(model, cmap, recorder, k, n_blocks, block, state, bond_path: cpm.BondFastPath | None = None,
+                table=None):
+    """n_blocks x block steps; the displacement field is recorded at the start of every block.
+
+    bond_path (static; from `cpm.bond_fast_path`, host side) turns on the permanent-bond fast path:
+    the bond history is carried as a `cpm.BondState` inside the scan and converted back at the end.
+    table: the (slot, sign) per-sphere bond table of `cpm.sphere_table`, made on the host once per
+    run (made here, by a sort in every call, when absent).
+    """
+    hist0 = state.bonds
+    kernel = None
+    if bond_path is not None:
+        kernel = cpm.permanent_bonds(model.bonds, hist0, model.n_spheres, bond_path, table)
+        state = dataclasses.replace(state, bonds=cpm.to_bond_state(hist0))
+    step = functools.partial(leapfrog_step, model, cmap, recorder, k, bond_kernel=kernel)
 
     def one_block(s, _):
         u = jnp.where(model.free, cmap.displacement(s.q), model.loads.displacement(s.n * model.dt))
@@ -218,11 +269,26 @@ def _run_blocks(model, cmap, recorder, k, n_blocks, block, state):
         return s, (u, recs)
 
     state, (fields, recs) = jax.lax.scan(one_block, state, None, length=n_blocks)
+    if bond_path is not None:
+        state = dataclasses.replace(state, bonds=cpm.from_bond_state(hist0, state.bonds))
     recs = jax.tree.map(lambda a: a.reshape((n_blocks * block,) + a.shape[2:]), recs)
     return state, fields, recs
 
 
-run_blocks = jax.jit(_run_blocks, static_argnames=("k", "n_blocks", "block"))
+run_blocks = jax.jit(_run_blocks, static_argnames=("k", "n_blocks", "block", "bond_path"))
+
+
+def bond_fast_path(model: Model, state: State) -> cpm.BondFastPath | None:
+    """Host side: the permanent-bond fast path for this model and state, or None (general law)."""
+    path = cpm.bond_fast_path(model.material, model.law, contact_constants(model), model.bonds, state.bonds,
+                              model.n_spheres)
+    return None if path is None else contacts_fast_path(model, path)
+
+
+def contacts_fast_path(model: Model, path: cpm.BondFastPath) -> cpm.BondFastPath:
+    """`path` with `contacts` False when every late-contact slot is inert padding (host side)."""
+    r_sum = np.asarray(model.contacts.r_sum)
+    return dataclasses.replace(path, contacts=bool(np.any(r_sum != 0)))
 
 
 def initial_state(model: Model, cmap, q0=None, qdot0=None, n0: int = 0) -> State:
@@ -351,7 +417,11 @@ def simulate(model: Model, cmap, state: State, n_steps: int, recorder: Recorder,
         )
         bad = _first_bad_step(recs, steps, ke_limit)
         if bad is not None:
-            partial = Recording.concatenate(parts) if parts else None
+            good = Recording(**{
+                f.name: None if getattr(part, f.name) is None else getattr(part, f.name)[
+                    (part.field_steps if f.name in ("fields", "field_steps") else part.steps) < bad]
+                for f in dataclasses.fields(Recording)})
+            partial = Recording.concatenate(parts + [good])
             raise SimulationBlowUp(
                 f"simulation blew up at step {bad} (t = {bad * float(model.dt):.6e} s): "
                 f"non-finite values or kinetic energy above {ke_limit} J; first offending {_culprit(new_state, cmap)}",

@@ -83,6 +83,13 @@ class ContactManager:
     candidates: _contacts.ContactCandidates
     rebuilds: int = 0
 
+    def restore(self, model: Model, pairs, u_at_build, capacity: int) -> Model:
+        """The model with the candidate list of a checkpoint (for resuming a run bit-identically)."""
+        pairs = np.asarray(pairs, np.int64).reshape(-1, 2)
+        self.candidates = _contacts.ContactCandidates(pairs=pairs, capacity=int(capacity),
+                                                      skin=self.candidates.skin, u_at_build=np.asarray(u_at_build))
+        return replace(model, contacts=_contacts.candidate_slots(self.specimen, self.candidates))
+
     def before_chunk(self, model: Model, cmap, state: State) -> tuple[Model, State]:
         u = np.where(np.asarray(model.free), np.asarray(cmap.displacement(state.q)),
                      np.asarray(model.loads.displacement(float(state.n) * float(model.dt))))
