@@ -40,11 +40,6 @@ def snapshot_basis(ctx: Context, setup) -> tuple[pod.Basis, dy.Recording, dy.Sta
     return basis, recording, state, timings
 
 
-def _subsample(rec: dy.Recording, stride: int) -> dy.Recording:
-    keep = rec.field_steps % stride == 0
-    return dy.Recording(**{**rec.__dict__, "fields": rec.fields[keep], "field_steps": rec.field_steps[keep]})
-
-
 def run(ctx: Context) -> str:
     cfg = ctx.config
     setup = build_setup(cfg)
@@ -55,7 +50,7 @@ def run(ctx: Context) -> str:
     if ctx.wanted("full_damped") and not ctx.done("full_damped"):
         damped = md.model_with_damping(model, cfg.damping.snapshot)
         cmap = dy.full_map(damped)
-        parts, timings = [_subsample(snap_rec, stride)], dict(snap_t)
+        parts, timings = [snap_rec.subsample_fields(stride)], dict(snap_t)
         if steps > snap_rec.steps.shape[0]:
             _, rest, t2 = ctx.simulate("full_damped_rest", damped, cmap, snap_state, steps - snap_rec.steps.shape[0],
                                        setup.recorder(), label="full_damped")
@@ -162,7 +157,7 @@ def run_hyper_reduced(ctx: Context, name: str, setup, basis: pod.Basis, full, pl
     n_steps = cfg.time.steps // k
     _, rec, timings = ctx.simulate(name, sub.model, sub.cmap, dy.initial_state(sub.model, sub.cmap), n_steps,
                                    sub.recorder(setup.recorder(field_stride=cfg.output.field_stride // k)), k=k)
-    rec = dy.Recording(**{**rec.__dict__, "fields": hyper.full_fields(model, rmap, sub, rec)})
+    rec = dy.Recording(**{**rec.__dict__, "fields": hyper.full_fields(model, rmap, sub, rec), "sphere_damage": None})
     attrs = {"kind": "hyper_reduced", "n_modes": basis.n_modes, "k": k, "dt_critical_s": dt_crit,
              "tolerance": sampling.tolerance, "training_residual": sampling.residual,
              "n_sampled_bonds": sub.n_bonds, "n_sampled_contacts": sub.n_contacts,

@@ -24,7 +24,8 @@ class Setup:
     def recorder(self, field_stride: int | None = None, groups=None) -> dy.Recorder:
         stride = self.config.output.field_stride if field_stride is None else field_stride
         return dy.make_recorder(self.specimen.n_spheres, [self.probe],
-                                [self.driven] if groups is None else groups, field_stride=stride)
+                                [self.driven] if groups is None else groups, field_stride=stride,
+                                sphere_damage=True)
 
 
 def group_members(specimen: sp.Specimen, group: GroupConfig) -> np.ndarray:

@@ -31,12 +31,16 @@ def case_result(rec: dy.Recording, timings: dict, *, probe: int = 0, stress=None
                 modes=None, pod_values=None, dt=None, extra=None, units=None, attrs=None) -> io.CaseResult:
     """A results-file case from a recording (probe `probe` of the recorder's probes)."""
     n_frames = rec.fields.shape[0]
+    extra, units = dict(extra or {}), dict(units or {})
+    if rec.sphere_damage is not None:
+        extra["damage_fields"] = rec.sphere_damage
+        units["extra/damage_fields"] = "1"
     return io.CaseResult(
         time=rec.time, probe_displacement=rec.probe_displacement[:, probe],
         probe_velocity=rec.probe_velocity[:, probe], probe_acceleration=rec.probe_acceleration[:, probe],
         kinetic_energy=rec.kinetic_energy, fields=rec.fields.reshape(n_frames, -1, 3),
         field_steps=rec.field_steps, stress=stress, strain=strain, modes=modes, pod_values=pod_values,
-        dt=dt, extra=extra or {}, units=units or {}, attrs=attrs or {},
+        dt=dt, extra=extra, units=units, attrs=attrs or {},
         wall_time_s=float(timings.get("wall_time_s", 0.0)), compile_time_s=float(timings.get("compile_time_s", 0.0)),
     )
 
@@ -82,8 +86,10 @@ class Context:
         if self.vtk and specimen is not None:
             from . import vtk
             stem = case.replace("/", "_")
+            damage = result.extra.get("damage_fields")
             vtk.write_vtk_series(self.out_dir / "vtk" / f"{self.config.name}_{stem}", stem, specimen.positions,
-                                 specimen.radii, result.fields, result.field_steps * self.config.time.dt)
+                                 specimen.radii, result.fields, result.field_steps * self.config.time.dt,
+                                 point_data=None if damage is None else {"damage": damage})
 
     def read(self, case: str) -> io.CaseResult:
         return self.writer.read_case(case)

@@ -91,8 +91,7 @@ def run_full(ctx: Context, setup):
     snaps = first.fields
     if ctx.done("full"):
         return ctx.read("full"), snaps
-    keep = first.field_steps % stride == 0
-    parts = [dy.Recording(**{**first.__dict__, "fields": first.fields[keep], "field_steps": first.field_steps[keep]})]
+    parts = [first.subsample_fields(stride)]
     timings = t1
     if steps > n_snap:
         _, rest, t2 = ctx.simulate("full", model, cmap, state, steps - n_snap, setup.recorder(),

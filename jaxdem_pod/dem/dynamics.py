@@ -106,15 +106,18 @@ def full_map(model: Model) -> FullMap:
 class Recorder:
     """What the scan records. probe_dofs: [P, 3] DOF indices of the probe spheres; groups: [G, N]
     0/1 weights of sphere groups whose received bond force is recorded (reactions, N);
-    field_stride: displacement fields are kept every field_stride steps."""
+    field_stride: displacement fields are kept every field_stride steps; sphere_damage: also keep,
+    at the same frames, each sphere's mean bond damage omega (for ParaView)."""
 
     probe_dofs: jax.Array
     groups: jax.Array
     field_stride: int = static_field(default=10)
     energy: bool = static_field(default=True)
+    sphere_damage: bool = static_field(default=False)
 
 
-def make_recorder(n_spheres: int, probes=(), groups=(), field_stride: int = 10, energy: bool = True) -> Recorder:
+def make_recorder(n_spheres: int, probes=(), groups=(), field_stride: int = 10, energy: bool = True,
+                  sphere_damage: bool = False) -> Recorder:
     probes = np.asarray(probes, np.int64).reshape(-1)
     if probes.size and (probes.min() < 0 or probes.max() >= n_spheres):
         raise ValueError(f"probe: sphere index out of range 0..{n_spheres - 1} (got {probes.tolist()})")
@@ -129,7 +132,8 @@ def make_recorder(n_spheres: int, probes=(), groups=(), field_stride: int = 10, 
     if field_stride < 1:
         raise ValueError(f"field_stride: must be >= 1 (got {field_stride})")
     return Recorder(probe_dofs=jnp.asarray(3 * probes[:, None] + np.arange(3)[None, :], jnp.int32),
-                    groups=jnp.asarray(w), field_stride=int(field_stride), energy=energy)
+                    groups=jnp.asarray(w), field_stride=int(field_stride), energy=energy,
+                    sphere_damage=sphere_damage)
 
 
 def contact_constants(model: Model) -> cpm.ContactConstants:
@@ -264,15 +268,30 @@ def _run_blocks(model, cmap, recorder, k, n_blocks, block, state, bond_path: cpm
     step = functools.partial(leapfrog_step, model, cmap, recorder, k, bond_kernel=kernel)
 
     def one_block(s, _):
-        u = jnp.where(model.free, cmap.displacement(s.q), model.loads.displacement(s.n * model.dt))
+        frame = {"fields": jnp.where(model.free, cmap.displacement(s.q), model.loads.displacement(s.n * model.dt))}
+        if recorder.sphere_damage:
+            frame["sphere_damage"] = sphere_damage(model, s.bonds)
         s, recs = jax.lax.scan(lambda c, _: step(c), s, None, length=block)
-        return s, (u, recs)
+        return s, (frame, recs)
 
-    state, (fields, recs) = jax.lax.scan(one_block, state, None, length=n_blocks)
+    state, (frames, recs) = jax.lax.scan(one_block, state, None, length=n_blocks)
     if bond_path is not None:
         state = dataclasses.replace(state, bonds=cpm.from_bond_state(hist0, state.bonds))
     recs = jax.tree.map(lambda a: a.reshape((n_blocks * block,) + a.shape[2:]), recs)
-    return state, fields, recs
+    if recorder.sphere_damage:
+        recs["sphere_damage_frames"] = frames["sphere_damage"]
+    return state, frames["fields"], recs
+
+
+def sphere_damage(model: Model, bonds) -> jax.Array:
+    """Mean damage omega of each sphere's bonds [N] (0 for a sphere without bonds)."""
+    omega = cpm.damage(bonds.kappa, contact_constants(model), model.material.dam_law, model.material.never_damage)
+    if hasattr(bonds, "cohesive"):
+        omega = jnp.where(bonds.cohesive, omega, 1.0)
+    idx = jnp.concatenate([model.bonds.i, model.bonds.j])
+    total = jax.ops.segment_sum(jnp.concatenate([omega, omega]), idx, num_segments=model.n_spheres)
+    count = jax.ops.segment_sum(jnp.ones_like(idx, jnp.float64), idx, num_segments=model.n_spheres)
+    return total / jnp.maximum(count, 1.0)
 
 
 run_blocks = jax.jit(_run_blocks, static_argnames=("k", "n_blocks", "block", "bond_path"))
@@ -317,6 +336,15 @@ class Recording:
     bond_energy: np.ndarray | None  # [n] J
     fields: np.ndarray  # [F, 3N] m
     field_steps: np.ndarray  # [F]
+    sphere_damage: np.ndarray | None = None  # [F, N] mean bond damage per sphere at the field frames
+
+    _FRAME_FIELDS = ("fields", "field_steps", "sphere_damage")
+
+    def subsample_fields(self, stride: int) -> "Recording":
+        """The same recording with field frames kept only at steps that are multiples of stride."""
+        keep = self.field_steps % stride == 0
+        return dataclasses.replace(self, **{name: getattr(self, name)[keep] for name in self._FRAME_FIELDS
+                                            if getattr(self, name) is not None})
 
     @staticmethod
     def concatenate(parts: list["Recording"]) -> "Recording":
@@ -414,12 +442,13 @@ def simulate(model: Model, cmap, state: State, n_steps: int, recorder: Recorder,
             probe_acceleration=recs["probe_acceleration"], kinetic_energy=recs["kinetic_energy"],
             group_force=recs["group_force"], damage=recs["damage"], bond_energy=recs.get("bond_energy"),
             fields=fields, field_steps=n_first + k * block * np.arange(n_blocks),
+            sphere_damage=recs.pop("sphere_damage_frames", None),
         )
         bad = _first_bad_step(recs, steps, ke_limit)
         if bad is not None:
             good = Recording(**{
                 f.name: None if getattr(part, f.name) is None else getattr(part, f.name)[
-                    (part.field_steps if f.name in ("fields", "field_steps") else part.steps) < bad]
+                    (part.field_steps if f.name in Recording._FRAME_FIELDS else part.steps) < bad]
                 for f in dataclasses.fields(Recording)})
             partial = Recording.concatenate(parts + [good])
             raise SimulationBlowUp(
