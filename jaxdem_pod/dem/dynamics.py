@@ -347,6 +347,19 @@ class Recording:
                                             if getattr(self, name) is not None})
 
     @staticmethod
+    def from_records(recs: dict, fields, n_first: int, k: int, dt: float, n_blocks: int, block: int) -> "Recording":
+        """A chunk's host-side records (the per-step dict of `leapfrog_step`, the block fields of
+        `_run_blocks`), starting at base step n_first with steps of k base steps of dt (s)."""
+        steps = n_first + k * np.arange(n_blocks * block)
+        return Recording(
+            steps=steps, time=steps * dt, probe_displacement=recs["probe_displacement"],
+            probe_velocity=recs["probe_velocity"], probe_acceleration=recs["probe_acceleration"],
+            kinetic_energy=recs["kinetic_energy"], group_force=recs["group_force"], damage=recs["damage"],
+            bond_energy=recs.get("bond_energy"), fields=np.asarray(fields),
+            field_steps=n_first + k * block * np.arange(n_blocks), sphere_damage=recs.get("sphere_damage_frames"),
+        )
+
+    @staticmethod
     def concatenate(parts: list["Recording"]) -> "Recording":
         def cat(name):
             vals = [getattr(p, name) for p in parts]
@@ -393,6 +406,25 @@ class ChunkInfo:
     compile_time: float
 
 
+def chunk_schedule(n_steps: int, field_stride: int, chunk: int):
+    """(n_blocks, block) of each chunk covering n_steps: chunks of about `chunk` steps made of
+    blocks of field_stride steps (one field frame per block), then the remainder."""
+    if n_steps < 1:
+        raise ValueError(f"steps: must be >= 1 (got {n_steps})")
+    per_chunk = max(1, chunk // field_stride) * field_stride
+    done = 0
+    while done < n_steps:
+        left = n_steps - done
+        if left >= per_chunk:
+            n_blocks, block = per_chunk // field_stride, field_stride
+        elif left >= field_stride:
+            n_blocks, block = left // field_stride, field_stride
+        else:
+            n_blocks, block = 1, left
+        done += n_blocks * block
+        yield n_blocks, block
+
+
 def simulate(model: Model, cmap, state: State, n_steps: int, recorder: Recorder, *, k: int = 1,
              chunk: int = 200, ke_limit: float | None = None,
              on_chunk: Callable[[ChunkInfo], None] | None = None,
@@ -405,22 +437,11 @@ def simulate(model: Model, cmap, state: State, n_steps: int, recorder: Recorder,
     and state; `on_chunk` sees progress. Returns the final state, the recording and timings
     {"wall_time_s", "compile_time_s"} (compilation measured separately from the run).
     """
-    if n_steps < 1:
-        raise ValueError(f"steps: must be >= 1 (got {n_steps})")
-    s = recorder.field_stride
-    per_chunk = max(1, chunk // s) * s
     parts: list[Recording] = []
     done = 0
     wall = comp = 0.0
     compiled: dict = {}
-    while done < n_steps:
-        left = n_steps - done
-        if left >= per_chunk:
-            n_blocks, block = per_chunk // s, s
-        elif left >= s:
-            n_blocks, block = left // s, s
-        else:
-            n_blocks, block = 1, left
+    for n_blocks, block in chunk_schedule(n_steps, recorder.field_stride, chunk):
         if contact_manager is not None:
             model, state = contact_manager.before_chunk(model, cmap, state)
         key = (n_blocks, block, jax.tree.structure(model), tuple(np.shape(l) for l in jax.tree.leaves(model)))
@@ -435,15 +456,8 @@ def simulate(model: Model, cmap, state: State, n_steps: int, recorder: Recorder,
         fields = np.asarray(fields)
         wall += _time.perf_counter() - t0
         m = n_blocks * block
-        steps = n_first + k * np.arange(m)
-        part = Recording(
-            steps=steps, time=steps * float(model.dt),
-            probe_displacement=recs["probe_displacement"], probe_velocity=recs["probe_velocity"],
-            probe_acceleration=recs["probe_acceleration"], kinetic_energy=recs["kinetic_energy"],
-            group_force=recs["group_force"], damage=recs["damage"], bond_energy=recs.get("bond_energy"),
-            fields=fields, field_steps=n_first + k * block * np.arange(n_blocks),
-            sphere_damage=recs.pop("sphere_damage_frames", None),
-        )
+        part = Recording.from_records(recs, fields, n_first, k, float(model.dt), n_blocks, block)
+        steps = part.steps
         bad = _first_bad_step(recs, steps, ke_limit)
         if bad is not None:
             good = Recording(**{

@@ -182,20 +182,11 @@ def run_batch(models: Sequence[dy.Model], cmaps: Sequence, states: Sequence[dy.S
     ke_limits = list(ke_limits) if ke_limits is not None else [None] * n
     cands = candidates if isinstance(candidates, (list, tuple)) else [candidates] * n
 
-    s = recorder.field_stride
-    per_chunk = max(1, chunk // s) * s
     parts: list[list[dy.Recording]] = [[] for _ in range(n)]
     done = 0
     wall = comp = 0.0
     compiled: dict = {}
-    while done < n_steps:
-        left = n_steps - done
-        if left >= per_chunk:
-            n_blocks, block = per_chunk // s, s
-        elif left >= s:
-            n_blocks, block = left // s, s
-        else:
-            n_blocks, block = 1, left
+    for n_blocks, block in dy.chunk_schedule(n_steps, recorder.field_stride, chunk):
         if (n_blocks, block) not in compiled:
             t0 = _time.perf_counter()
             fn = _batched_fn((m_def, c_def, s_def), (m_key, c_key, s_key), k, n_blocks, block)
@@ -222,12 +213,7 @@ def run_batch(models: Sequence[dy.Model], cmaps: Sequence, states: Sequence[dy.S
                     f"({0.5 * cands[i].skin:.3e} m) by step {steps[-1] + k}; a vmapped sweep does not rebuild the "
                     f"late-contact list: run this member alone with dynamics.simulate(..., contact_manager=...) "
                     f"or build the model with a larger skin")
-            parts[i].append(dy.Recording(
-                steps=steps, time=steps * dt[i],
-                probe_displacement=rec_i["probe_displacement"], probe_velocity=rec_i["probe_velocity"],
-                probe_acceleration=rec_i["probe_acceleration"], kinetic_energy=rec_i["kinetic_energy"],
-                group_force=rec_i["group_force"], damage=rec_i["damage"], bond_energy=rec_i.get("bond_energy"),
-                fields=np.asarray(fields[i]), field_steps=int(n_first[i]) + k * block * np.arange(n_blocks)))
+            parts[i].append(dy.Recording.from_records(rec_i, fields[i], int(n_first[i]), k, dt[i], n_blocks, block))
         state = new_state
         done += m
         if on_chunk is not None:
