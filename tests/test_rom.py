@@ -1,0 +1,84 @@
+"""The reduced model as a coordinate map: exactness, stability limit, energy, prescribed DOFs."""
+import numpy as np
+import pytest
+
+from jaxdem_pod.dem import cpm, dynamics as dy, loads as ld, model as md, specimen as sp
+from jaxdem_pod.reduced import pod, rom
+
+from conftest import BEAM_DT
+
+
+@pytest.fixture(scope="module")
+def setting(block):
+    fixed = sp.spheres_near_plane(block, "y", float(block.positions[:, 1].min()), 7e-3)
+    driven = sp.spheres_near_plane(block, "y", float(block.positions[:, 1].max()), 7e-3)
+    material = cpm.CpmMaterial(never_damage=True)
+    free_loads = ld.LoadBuilder(block.n_spheres).fix(fixed).build()
+    model, _ = md.build_model(block, material, free_loads, BEAM_DT)
+    rng = np.random.default_rng(0)
+    q0 = np.where(np.asarray(model.free), rng.standard_normal(3 * block.n_spheres) * 1e-9, 0.0)
+    cmap = dy.full_map(model)
+    rec = dy.make_recorder(block.n_spheres, [0], [driven], field_stride=2)
+    _, r, _ = dy.simulate(model, cmap, dy.initial_state(model, cmap, q0=q0), 400, rec)
+    basis = pod.pod_basis(r.fields, np.asarray(model.free), n_modes=12)
+    return block, material, fixed, driven, model, q0, basis
+
+
+def test_stability_limit_of_reduced_step(setting):
+    """At 0.95 of 2 / omega_max (omega_max from Phi^T K Phi and Phi^T M Phi) the reduced run stays
+    bounded over 5000 steps; at 1.05 it diverges."""
+    block, material, fixed, driven, model, q0, basis = setting
+    rmap = rom.reduced_map(model, basis)
+    dt_crit = rom.critical_time_step(rom.reduced_omega_max(model, rmap))
+    assert dt_crit > 2 * BEAM_DT  # a 12-mode basis allows a much larger step than the full model
+    growth = {}
+    for factor in (0.95, 1.05):
+        m, _ = md.build_model(block, material, model.loads, factor * dt_crit, check_time_step=False)
+        r_map = rom.reduced_map(m, basis)
+        state0 = rom.reduced_state(m, r_map, dy.initial_state(m, dy.full_map(m), q0=q0))
+        rec = dy.make_recorder(block.n_spheres, [0], [driven], field_stride=500)
+        try:
+            _, r, _ = dy.simulate(m, r_map, state0, 5000, rec, chunk=500)
+            growth[factor] = np.abs(r.fields).max() / np.abs(r.fields[0]).max()
+        except dy.SimulationBlowUp:
+            growth[factor] = np.inf
+    assert growth[0.95] < 10.0
+    assert growth[1.05] > 1e6
+
+
+def test_full_rank_basis_reproduces_full_model(setting):
+    block, material, fixed, driven, _, _, _ = setting
+    loads = ld.LoadBuilder(block.n_spheres).fix(fixed).sine(driven, (0, 0, 1), 2e-6, 2.5e3).build()
+    model, _ = md.build_model(block, cpm.CpmMaterial(), loads, BEAM_DT)
+    free = np.asarray(model.free)
+    eye = np.eye(free.size)[:, free]
+    rmap = rom.reduced_map(model, pod.Basis(modes=eye, values=np.ones(free.sum()), mean=np.zeros(free.size)))
+    rec = dy.make_recorder(block.n_spheres, [0], [driven], field_stride=10)
+    cmap = dy.full_map(model)
+    _, rf, _ = dy.simulate(model, cmap, dy.initial_state(model, cmap), 600, rec)
+    _, rr, _ = dy.simulate(model, rmap, dy.initial_state(model, rmap), 600, rec)
+    assert np.abs(rr.fields - rf.fields).max() <= 1e-10 * np.abs(rf.fields).max()
+    np.testing.assert_allclose(rr.kinetic_energy, rf.kinetic_energy, rtol=1e-9, atol=1e-12 * rf.kinetic_energy.max())
+
+
+def test_reduced_run_prescribed_dofs_exact_and_energy_bounded(setting):
+    block, material, fixed, driven, model, q0, basis = setting
+    loads = ld.LoadBuilder(block.n_spheres).fix(fixed).sine(driven, (0, 0, 1), 1e-8, 2.5e3).build()
+    m, _ = md.build_model(block, material, loads, BEAM_DT)
+    # The driven spheres are prescribed here: drop their rows from the basis and re-orthonormalise.
+    driven_free = np.linalg.qr(np.where(np.asarray(m.free)[:, None], basis.modes, 0.0))[0]
+    rmap = rom.reduced_map(m, driven_free)
+    rec = dy.make_recorder(block.n_spheres, [0], [driven], field_stride=5)
+    _, r, _ = dy.simulate(m, rmap, dy.initial_state(m, rmap), 2000, rec)
+    presc = ~np.asarray(m.free)
+    expected = np.stack([np.asarray(m.loads.displacement(n * m.dt)) for n in r.field_steps])
+    assert np.abs(r.fields[:, presc] - expected[:, presc]).max() <= 1e-15
+    # Free vibration of the reduced model (fixed support only): kinetic + bond energy does not drift.
+    # Step to step it oscillates by a few percent: the recorded kinetic energy uses the on-step mean
+    # of the two half-step velocities, whose error is O((omega dt)^2); so windowed means are compared.
+    free_run = rom.reduced_state(model, rmap, dy.initial_state(model, dy.full_map(model), q0=q0))
+    _, rv, _ = dy.simulate(model, rom.reduced_map(model, basis), free_run, 5000,
+                           dy.make_recorder(block.n_spheres, [0], [driven], field_stride=1000))
+    total = rv.kinetic_energy + rv.bond_energy
+    first, last = total[:1000].mean(), total[-1000:].mean()
+    assert abs(last - first) / first < 5e-3
