@@ -7,6 +7,7 @@ hundred steps.
 from pathlib import Path
 
 import h5py
+import jax.numpy as jnp
 import numpy as np
 import pytest
 
@@ -14,7 +15,7 @@ import jaxdem_pod  # noqa: F401  (float64)
 from jaxdem_pod.app.config import load_config
 from jaxdem_pod.app.experiments import run_experiment
 from jaxdem_pod.dem import dynamics as dy, loads as ld, model as md, specimen as sp
-from jaxdem_pod.reduced import adaptive as ad, pod
+from jaxdem_pod.reduced import adaptive as ad, pod, rom
 
 from conftest import BEAM_DT
 
@@ -101,6 +102,51 @@ def test_indicator_updates_follow_damage(pulled_block):
     assert np.all(never.indicator[:, 1] >= 0)
     for s in eager.switches:
         assert s.ke_jump < TOL and s.u_jump < TOL, s
+
+
+def _lifting(model):
+    d = np.asarray(model.loads.displacement(model.dt) - model.loads.displacement(0.0))
+    return d / np.abs(d).max(), rom.static_lifting(model, dy.initial_state(model, dy.full_map(model)),
+                                                     d / np.abs(d).max())
+
+
+def test_static_lifting_is_in_equilibrium(pulled_block):
+    """The prescribed motion d plus its lifting psi is a static equilibrium of the free DOFs: the
+    internal force of the displacement eps (d + psi) vanishes on them to first order, while eps d
+    alone leaves the spheres next to the driven face unbalanced; psi stays zero on prescribed DOFs."""
+    model, _, _ = pulled_block
+    d, psi = _lifting(model)
+    free = np.asarray(model.free)
+    assert np.all(psi[~free] == 0) and np.any(psi[free] != 0)
+    state = dy.initial_state(model, dy.full_map(model))
+    eps = 1e-9  # m: far below any damage or plasticity threshold
+
+    def free_force(u):
+        u = jnp.asarray(u)
+        f = dy.internal_force(model, u, u / model.dt, model.dt, state.bonds, state.contacts, state.n)[0]
+        return np.abs(np.asarray(f)[free]).max()
+
+    unbalanced = free_force(eps * d)
+    assert unbalanced > 0
+    assert free_force(eps * (d + psi)) < 1e-6 * unbalanced
+    # Pulling the y = +0.05 face along +y stretches the block: psi_y grows from the fixed face.
+    psi_y = psi.reshape(-1, 3)[:, 1][free.reshape(-1, 3)[:, 1]]
+    assert 0 < psi_y.mean() < 1 and psi_y.min() > -0.1 and psi_y.max() < 1.1
+
+
+def test_cyclic_run_with_lifting_is_continuous_and_holds_the_mode(pulled_block):
+    model, recorder, _ = pulled_block
+    _, psi = _lifting(model)
+    full = dy.full_map(model)
+    out = ad.run_cyclic(model, dy.initial_state(model, full), 300, recorder, cycle_steps=100, n_snapshots=30,
+                        n_modes=8, lifting=psi[:, None])
+    for s in out.switches:
+        assert s.ke_jump < TOL and s.u_jump < TOL, s
+    phi = ad.switch_basis(model, out.bases[-1].modes, np.zeros_like(psi), psi[:, None])
+    assert phi.shape[1] == out.bases[-1].modes.shape[1] + 1
+    np.testing.assert_allclose(phi.T @ phi, np.eye(phi.shape[1]), atol=1e-12)
+    residual = psi - phi @ (phi.T @ psi)
+    assert np.linalg.norm(residual) < 1e-10 * np.linalg.norm(psi)
 
 
 def test_uniaxial_smoke(tmp_path):

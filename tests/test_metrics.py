@@ -85,3 +85,50 @@ def test_curve_l2_error():
     assert metrics.curve_l2_error(half, 3.3e10 * half, strain_b, stress_b) == pytest.approx(0.1)
     with pytest.raises(ValueError):
         metrics.curve_l2_error([0, 1, 0.5], [0, 1, 2], strain_b, stress_b)
+
+
+def _random_history(rng, steps=40, dofs=30, rank=6):
+    """Frames of rank `rank` plus small noise; DOF 0 and 1 prescribed (not in the span test)."""
+    u = rng.normal(size=(steps, rank)) @ rng.normal(size=(rank, dofs))
+    u += 1e-3 * rng.normal(size=u.shape)
+    u[0] = 0.0
+    free = np.ones(dofs, bool)
+    free[:2] = False
+    return u, free
+
+
+def test_rmse_bound_is_below_every_basis_projection():
+    rng = np.random.default_rng(3)
+    u, free = _random_history(rng)
+    bound = metrics.rmse_lower_bound_percent(u, free, [1, 3, 6])
+    for m in (1, 3, 6):
+        for _ in range(20):
+            phi, _ = np.linalg.qr(rng.normal(size=(free.sum(), m)))
+            proj = u.copy()
+            proj[:, free] = (u[:, free] @ phi) @ phi.T  # best q(t) in this basis at every frame
+            assert metrics.rmse_percent(u, proj) >= bound[m] - 1e-12
+    assert bound[1] > bound[3] > bound[6] > 0
+
+
+def test_rmse_bound_is_attained_by_unit_frame_pod_and_zero_at_full_rank():
+    rng = np.random.default_rng(4)
+    u, free = _random_history(rng)
+    m = 3
+    keep = np.linalg.norm(u, axis=1) > 0
+    unit = u[keep][:, free] / np.linalg.norm(u[keep], axis=1)[:, None]
+    phi = np.linalg.svd(unit, full_matrices=False)[2][:m].T
+    proj = u.copy()
+    proj[:, free] = (u[:, free] @ phi) @ phi.T
+    bound = metrics.rmse_lower_bound_percent(u, free, [m, free.sum(), 10_000])
+    assert bound[m] == pytest.approx(metrics.rmse_percent(u, proj), rel=1e-10)
+    assert bound[free.sum()] < 1e-10 and bound[10_000] < 1e-10
+
+
+def test_rmse_bound_counts_prescribed_dofs_as_exact():
+    # All motion in prescribed DOFs: any basis is exact there, the bound is zero.
+    u = np.zeros((5, 4))
+    u[1:, 0] = np.arange(1, 5)
+    free = np.array([False, True, True, True])
+    assert metrics.rmse_lower_bound_percent(u, free, [0, 1]) == {0: 0.0, 1: 0.0}
+    with pytest.raises(ValueError, match="free"):
+        metrics.rmse_lower_bound_percent(u, free[:3], [1])

@@ -80,7 +80,8 @@ def run(ctx: Context) -> str:
             res = run_reduced(ctx, name, setup, basis.truncate(m), full)
             ctx.write(name, res, setup.specimen)
         results[name] = res
-        rows.append([m, res.attrs.get("rmse_percent", float("nan")), PAPER_RMSE.get(m), res.attrs["k"],
+        rows.append([m, res.attrs.get("rmse_percent", float("nan")), res.attrs.get("rmse_lower_bound_percent"),
+                     PAPER_RMSE.get(m), res.attrs["k"],
                      res.attrs["dt_critical_s"] / model.dt, res.wall_time_s])
 
     hr = cfg.hyper_reduction
@@ -114,6 +115,10 @@ def run_reduced(ctx: Context, name: str, setup, basis: pod.Basis, full) -> "io.C
         ff = full.fields.reshape(full.fields.shape[0], -1)[ia]
         attrs["rmse_percent"] = metrics.rmse_percent(ff, fr)
         attrs["rmse_frames"] = int(common.size)
+        # Eq. 24 floor of any basis of this size on this truth: separates the basis' and the
+        # reduced dynamics' share of the error.
+        span = basis.n_modes + bool(np.any(basis.mean))
+        attrs["rmse_lower_bound_percent"] = metrics.rmse_lower_bound_percent(ff, np.asarray(model.free), [span])[span]
         uz_full = full.probe_displacement[:, 2]
         uz_rom = recording.probe_displacement[:, 0, 2]
         attrs["peak_uz_ratio"] = float(np.abs(uz_rom).max() / np.abs(uz_full).max())
@@ -203,7 +208,7 @@ def _report(ctx: Context, setup, basis: pod.Basis, full, results, rows) -> str:
                                                title="Probe P (z) and total kinetic energy (paper Fig. 4)"))
     if rows:
         figs.append(plots.plot_table_bars([r[0] for r in rows], [r[1] for r in rows],
-                                          [r[2] if r[2] is not None else np.nan for r in rows],
+                                          [r[3] if r[3] is not None else np.nan for r in rows],
                                           out / f"{stem}_table2_rmse.png", ylabel="RMSE (%)", xlabel="modes"))
     pov = report.markdown_table(["mode", "POD value (ours, m^2)", "ours / ours[0]", "paper", "paper / paper[0]"],
                                 [[i + 1, basis.values[i], basis.values[i] / basis.values[0], PAPER_POV[i],
@@ -211,9 +216,11 @@ def _report(ctx: Context, setup, basis: pod.Basis, full, results, rows) -> str:
     extra = [[n, r.attrs.get("k"), r.attrs.get("peak_uz_ratio"), r.attrs.get("hf_power_ratio"),
               r.wall_time_s, (ctx.read("full_undamped").wall_time_s / r.wall_time_s) if full is not None and r.wall_time_s else None]
              for n, r in results.items()]
-    table2 = report.markdown_table(["modes", "RMSE % (ours)", "RMSE % (paper)", "k = dt_r/dt", "dt_crit/dt", "wall s"], rows)
+    table2 = report.markdown_table(["modes", "RMSE % (ours)", "lower bound % (best m-mode basis)", "RMSE % (paper)", "k = dt_r/dt", "dt_crit/dt", "wall s"], rows)
     table_x = report.markdown_table(["case", "k", "peak |u_z| ratio", "power > 10 kHz ratio", "wall s", "speed-up vs full"], extra)
-    sections = [("Table 2: RMSE vs number of modes (Eq. 24, fields every output.field_stride steps)", table2, []),
+    sections = [("Table 2: RMSE vs number of modes (Eq. 24, fields every output.field_stride steps). The lower "
+                 "bound is the Eq. 24 error of the best m-dimensional basis for the full undamped run itself "
+                 "(metrics.rmse_lower_bound_percent): no reduced run of that size can go below it", table2, []),
                 ("POD values (first six; snapshot matrix of the damped run's first steps, m)", pov, []),
                 ("Reduced runs vs full undamped", table_x, []),
                 ("Figures", "Fig. 2 POD values, Fig. 3 first six modes, Fig. 4 probe P histories, Table 2 as bars.", figs)]

@@ -25,6 +25,38 @@ def rmse_percent(u_full, u_rom) -> float:
     return float(100.0 * np.sqrt(np.mean(ratio**2)))
 
 
+def rmse_lower_bound_percent(u_full, free, modes) -> dict[int, float]:
+    """The smallest Eq. 24 RMSE (percent) that any reduced solution of the form u_f = Phi q with
+    m modes (Phi: [free DOFs, m], any basis, any q(t)) can reach against u_full, for each m.
+
+    Eq. 24 is the mean of |e_t|^2 / |u_full(t)|^2, so with frames scaled to unit norm it is the
+    mean squared distance to the span of Phi. Prescribed DOFs are exact in a reduced run and
+    add no error. The optimal m-dimensional span is then the POD of the unit-norm free-DOF
+    frames and the bound is sqrt(sum_{i>m} s_i^2 / p) of their singular values s_i (Eckart-Young).
+    It is attained only if the reduced dynamics reproduces the orthogonal projection of the truth
+    at every frame; a basis with a reference displacement u_ref (mean removal) is an affine
+    subspace and obeys the bound for m + 1.
+
+    Args:
+        u_full: displacements of the reference run, m, [steps, D] or [steps, N, 3].
+        free: [D] or [N, 3] bool mask of the free DOFs.
+        modes: the mode counts m.
+    """
+    full = _rows(u_full)
+    free = np.asarray(free, dtype=bool).reshape(-1)
+    if free.size != full.shape[1]:
+        raise ValueError(f"free: {free.size} DOFs, u_full has {full.shape[1]}")
+    norm_full = np.linalg.norm(full, axis=1)
+    keep = norm_full != 0
+    if not keep.any():
+        raise ValueError("u_full is zero at every step; Eq. 24 is undefined")
+    unit = full[keep][:, free] / norm_full[keep, None]
+    s2 = np.linalg.svd(unit, compute_uv=False) ** 2
+    tail = np.concatenate([np.cumsum(s2[::-1])[::-1], [0.0]])
+    p = unit.shape[0]
+    return {int(m): float(100.0 * np.sqrt(max(tail[min(int(m), s2.size)], 0.0) / p)) for m in modes}
+
+
 def _rows(u) -> np.ndarray:
     u = np.asarray(u, dtype=float)
     return u.reshape(u.shape[0], -1)

@@ -187,6 +187,9 @@ def _reduced_cases(ctx: Context, p: _Plate, prefix: str, densities, bases, truth
     for n, rec, a, b, truth in zip(names, recs, attrs, bases, truths):
         if truth is not None:
             a["rmse_percent"], a["rmse_frames"] = _rmse(truth, rec)
+            span = b.n_modes + bool(np.any(b.mean))
+            a["rmse_lower_bound_percent"] = metrics.rmse_lower_bound_percent(
+                _fields(truth), np.asarray(p.model.free), [span])[span]
         if float(a["density"]) in PAPER_RMSE and prefix == "rom":
             a["paper_rmse_percent"] = PAPER_RMSE[float(a["density"])]
         out[n] = p.result(rec, timings, len(names), a, basis=b, dt=k * float(p.model.dt))
@@ -323,9 +326,11 @@ def _report(ctx: Context, p: _Plate, pooled, truth, preds, own, kfold, pred_d, t
         rows.append([d, None if r is None else r.attrs.get("rmse_percent"), PAPER_RMSE.get(float(d)),
                      None if o is None else o.attrs.get("rmse_percent"),
                      None if r is None else r.attrs.get("rmse_vs_own_basis_percent"),
-                     None if r is None else r.attrs.get("k")])
+                     None if r is None else r.attrs.get("k"),
+                     None if r is None else r.attrs.get("rmse_lower_bound_percent")])
     table3 = report.markdown_table(["density (kg/m^3)", "RMSE % ROM vs full (ours)", "RMSE % (paper)",
-                                    "RMSE % own basis vs full", "RMSE % ROM vs own basis", "k = dt_r/dt"], rows)
+                                    "RMSE % own basis vs full", "RMSE % ROM vs own basis", "k = dt_r/dt",
+                                    "lower bound % (best basis of that size for the truth)"], rows)
     if any(r[1] is not None for r in rows):
         figs.append(plots.plot_table_bars([f"{r[0]:g}" for r in rows], [r[1] if r[1] is not None else np.nan for r in rows],
                                           [r[2] if r[2] is not None else np.nan for r in rows],

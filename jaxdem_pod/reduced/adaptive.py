@@ -111,31 +111,41 @@ def _switch(model, cmap_a, state_a, cmap_b, state_b, direction) -> Switch:
                   v_jump=_jump(va, vb))
 
 
-def switch_basis(model: dy.Model, modes, velocity) -> np.ndarray:
-    """The POD modes [3N, m] with the velocity field [3N] appended as an orthonormal column.
+def switch_basis(model: dy.Model, modes, velocity, extra=None) -> np.ndarray:
+    """The POD modes [3N, m] with the columns of `extra` ([3N, e], e.g. the static lifting of
+    the prescribed motion, `rom.static_lifting`) and then the velocity field [3N] appended as
+    orthonormal columns.
 
-    The column is v minus its (Euclidean) projection onto the modes, normalised; it is left out
-    when v lies in their span already (relative remainder below 1e-10) or is zero.
+    Each appended column is the vector minus its (Euclidean) projection onto the columns before
+    it, normalised; it is left out when it lies in their span already (relative remainder below
+    1e-10) or is zero.
     """
     phi = np.asarray(modes)
-    v = np.where(np.asarray(model.free), np.asarray(velocity), 0.0)
-    norm = np.linalg.norm(v)
-    if norm == 0:
-        return phi
-    # Two Gram-Schmidt passes: one leaves round-off of the size of the projection itself.
-    w = v / norm
-    for _ in range(2):
-        w = w - phi @ (phi.T @ w)
-    rest = np.linalg.norm(w)
-    return phi if rest < 1e-10 else np.concatenate([phi, (w / rest)[:, None]], axis=1)
+    free = np.asarray(model.free)
+    extra = np.zeros((phi.shape[0], 0)) if extra is None else np.asarray(extra).reshape(phi.shape[0], -1)
+    for col in [*extra.T, np.asarray(velocity)]:
+        w = np.where(free, col, 0.0)
+        norm = np.linalg.norm(w)
+        if norm == 0:
+            continue
+        # Two Gram-Schmidt passes: one leaves round-off of the size of the projection itself.
+        w = w / norm
+        for _ in range(2):
+            w = w - phi @ (phi.T @ w)
+        rest = np.linalg.norm(w)
+        if rest >= 1e-10:
+            phi = np.concatenate([phi, (w / rest)[:, None]], axis=1)
+    return phi
 
 
-def enter_reduced(model: dy.Model, basis: pod.Basis, state: dy.State) -> tuple[rom.ReducedMap, dy.State, Switch]:
-    """Full-order state -> reduced model with u_ref = u(t_s), q = 0 and the switch velocity in the
-    basis (see the module docstring); returns the map, the reduced state and the switch's jumps."""
+def enter_reduced(model: dy.Model, basis: pod.Basis, state: dy.State, extra=None
+                  ) -> tuple[rom.ReducedMap, dy.State, Switch]:
+    """Full-order state -> reduced model with u_ref = u(t_s), q = 0, the columns of `extra` and
+    the switch velocity in the basis (see the module docstring); returns the map, the reduced
+    state and the switch's jumps."""
     full = dy.full_map(model)
     u, v = _fields_at(model, full, state)
-    rmap = rom.reduced_map(model, switch_basis(model, basis.modes, v), u_ref=u)
+    rmap = rom.reduced_map(model, switch_basis(model, basis.modes, v, extra), u_ref=u)
     reduced = rom.reduced_state(model, rmap, state, full)
     return rmap, reduced, _switch(model, full, state, rmap, reduced, "full->reduced")
 
@@ -158,8 +168,9 @@ def _keep_fields(rec: dy.Recording, stride: int) -> dy.Recording:
 class _Runner:
     """Bookkeeping shared by the schedules: phases, switches, records and timings."""
 
-    def __init__(self, model, state, recorder, simulate, n_modes, label):
+    def __init__(self, model, state, recorder, simulate, n_modes, label, lifting=None):
         self.model, self.state, self.recorder = model, state, recorder
+        self.lifting = lifting
         self.simulate, self.n_modes, self.label = simulate, n_modes, label
         self.stride = recorder.field_stride
         self.parts: list[dy.Recording] = []
@@ -205,7 +216,7 @@ class _Runner:
         n_modes = min(self.n_modes, self._snapshots.shape[0])
         basis = pod.pod_basis(self._snapshots, np.asarray(self.model.free), n_modes=n_modes)
         self.bases.append(basis)
-        self.rmap, self.state, sw = enter_reduced(self.model, basis, self.state)
+        self.rmap, self.state, sw = enter_reduced(self.model, basis, self.state, self.lifting)
         self.switches.append(sw)
 
     def reduced(self, n_steps: int) -> None:
@@ -227,14 +238,15 @@ class _Runner:
 
 def run_cyclic(model: dy.Model, state: dy.State, n_steps: int, recorder: dy.Recorder, *, cycle_steps: int,
                n_snapshots: int, n_modes: int, simulate: Simulate = _plain_simulate,
-               label: str = "adaptive") -> AdaptiveRun:
+               label: str = "adaptive", lifting=None) -> AdaptiveRun:
     """Cyclic mode updates (paper section 5.1): every cycle of `cycle_steps` steps starts with
     `n_snapshots` full-order steps (snapshots every step), then runs reduced order with their
-    `n_modes`-mode POD basis (plus the switch velocity) to the end of the cycle. The run starts
-    and ends in full order (the returned state is a full-order state)."""
+    `n_modes`-mode POD basis (plus `lifting`, [3N, e] columns such as `rom.static_lifting`, and
+    the switch velocity) to the end of the cycle. The run starts and ends in full order (the
+    returned state is a full-order state)."""
     if not 1 <= n_snapshots <= cycle_steps:
         raise ValueError(f"n_snapshots: must be in 1..cycle_steps = {cycle_steps} (got {n_snapshots})")
-    run = _Runner(model, state, recorder, simulate, n_modes, label)
+    run = _Runner(model, state, recorder, simulate, n_modes, label, lifting)
     done = 0
     while done < n_steps:
         in_cycle = min(cycle_steps, n_steps - done)
@@ -249,13 +261,14 @@ def run_cyclic(model: dy.Model, state: dy.State, n_steps: int, recorder: dy.Reco
 
 def run_indicator(model: dy.Model, state: dy.State, n_steps: int, recorder: dy.Recorder, *, n_snapshots: int,
                   n_modes: int, tolerance: float, check_every: int = 30, simulate: Simulate = _plain_simulate,
-                  label: str = "indicator") -> AdaptiveRun:
+                  label: str = "indicator", lifting=None) -> AdaptiveRun:
     """Indicator-driven mode updates: `n_snapshots` full-order steps build a basis, then reduced
     order runs in chunks of `check_every` steps (a multiple of the recorder's field stride keeps
     one compiled chunk shape); after each chunk the indicator, the growth of the mean bond damage
     since the basis was built, is compared with `tolerance` and, when larger, the run returns to
-    full order for n_snapshots steps and rebuilds the basis from them. indicator rows: (step, value)."""
-    run = _Runner(model, state, recorder, simulate, n_modes, label)
+    full order for n_snapshots steps and rebuilds the basis from them (plus `lifting` and the switch
+    velocity, as in `run_cyclic`). indicator rows: (step, value)."""
+    run = _Runner(model, state, recorder, simulate, n_modes, label, lifting)
     checks = []
     end = int(state.n) + n_steps
     while run.step < end:

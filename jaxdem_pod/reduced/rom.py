@@ -94,6 +94,40 @@ def stiffness_operator(model: dy.Model, state: dy.State, u, v, dt):
     return lambda delta: -jnp.where(free, jvp(delta), 0.0)
 
 
+def static_lifting(model: dy.Model, state: dy.State, direction, *, rtol: float = 1e-9,
+                   max_iterations: int = 20_000) -> np.ndarray:
+    """psi [3N] (m per m): the quasi-static response of the free DOFs to a unit displacement of
+    the prescribed DOFs along `direction` ([3N], only its prescribed entries count), i.e. the
+    solution of K_ff psi = -K_fp d with the tangent K of the force at `state` (zero on the
+    prescribed DOFs). Conjugate gradients on Jacobian-vector products; K is never assembled.
+
+    A basis that contains psi can follow a prescribed motion quasi-statically: without it the
+    free spheres next to a driven face see the face move against a field confined to the POD
+    span (the lifting that the paper leaves to future work). K_ff must be symmetric positive
+    definite, which holds for the undamaged elastic state of a supported specimen; raises
+    ValueError when the solve does not converge.
+    """
+    cmap = dy.full_map(model)
+    u, v = _state_displacements(model, cmap, state, model.dt)
+    free = model.free
+    d = jnp.where(free, 0.0, jnp.asarray(direction, dtype=u.dtype))
+    if not bool(jnp.any(d != 0)):
+        raise ValueError("direction: zero on every prescribed DOF")
+    kop = stiffness_operator(model, state, u, v, model.dt)
+
+    def f_of_prescribed(delta):
+        delta = jnp.where(free, 0.0, delta)
+        return _force_at(model, state, u + delta, v + delta / model.dt, model.dt)
+
+    rhs = jnp.where(free, jax.jvp(f_of_prescribed, (jnp.zeros_like(u),), (d,))[1], 0.0)
+    psi, _ = jax.jit(lambda b: jax.scipy.sparse.linalg.cg(kop, b, tol=rtol, maxiter=max_iterations))(rhs)
+    residual = float(jnp.linalg.norm(kop(psi) - rhs) / jnp.linalg.norm(rhs))
+    if not np.isfinite(residual) or residual > 1e3 * rtol:
+        raise ValueError(f"static_lifting: conjugate gradients did not converge (relative residual "
+                         f"{residual:.3g}); K_ff is not positive definite at this state")
+    return np.asarray(jnp.where(free, psi, 0.0))
+
+
 def _state_displacements(model, cmap, state, dt):
     t = state.n * model.dt
     up = model.loads.displacement(t)

@@ -146,18 +146,21 @@ def calibrate(loss_fn: Callable[[dict], jax.Array], start: dict[str, float], *, 
 
 
 def probe_loss(model: dy.Model, probe: int, observed, n_steps: int, *, chunk: int = 100, basis=None,
-               checkpoint: bool = True) -> Callable[[dict], jax.Array]:
+               checkpoint: bool = True, k: int = 1) -> Callable[[dict], jax.Array]:
     """params -> relative L2 misfit ||z(params) - observed|| / ||observed|| of the probe sphere's
     z-displacement history (observed: [n_steps] m, record i at t = i dt), full order
-    (basis None) or reduced (basis [3N, m]; its mass is rebuilt from params' density)."""
+    (basis None) or reduced (basis [3N, m]; its mass is rebuilt from params' density). The run
+    takes k base steps per integrator step (the reduced model's larger stable step) and is
+    compared with every k-th observation; chunk counts integrator steps."""
     observed = jnp.asarray(observed)
     if observed.shape != (n_steps,):
         raise ValueError(f"observed: must have shape ({n_steps},) (got {tuple(observed.shape)})")
     recorder = gr.probe_recorder(model, [probe])
+    seen = observed[::k]
 
     def loss(params):
-        h = gr.probe_history(params, model, recorder, n_steps, chunk=chunk, basis=basis, checkpoint=checkpoint)
-        return gr.relative_l2(h[:, 0, 2], observed)
+        h = gr.probe_history(params, model, recorder, n_steps, chunk=chunk, basis=basis, checkpoint=checkpoint, k=k)
+        return gr.relative_l2(h[:, 0, 2], seen)
 
     return loss
 
@@ -236,11 +239,18 @@ def run_calibration(config, out_dir) -> dict:
         _, recording, _ = dy.simulate(snap_model, cmap, dy.initial_state(snap_model, cmap), n_steps,
                                       setup.recorder(field_stride=stride))
         basis = pod.pod_basis(recording.fields, np.asarray(model.free), n_modes=cal.modes)
-        rom.reduced_map(model, basis)  # validates the basis (host-side checks)
-        reduced_loss = probe_loss(model, probe, observed, n_steps, chunk=chunk, basis=basis.modes)
+        rmap = rom.reduced_map(model, basis)  # also validates the basis (host-side checks)
+        k = rom.step_multiple(model.dt, rom.critical_time_step(rom.reduced_omega_max(model, rmap)),
+                              load_period=model.loads.fastest_period(), divides=n_steps)
+        summary["reduced_step_multiple"] = k
+        reduced_loss = probe_loss(model, probe, observed, n_steps, chunk=_chunk_of(n_steps // k), basis=basis.modes,
+                                  k=k)
         summary["cost_per_iteration_reduced_s"] = _timed_value_and_grad(reduced_loss, as_params(start))
+        # The reduced model's optimum is off the truth by its own model error, so once its loss
+        # stops falling (1e-5 relative, two iterations) the remaining iterations go to full order.
         res = calibrate(reduced_loss, current, optimizer=cal.optimizer, learning_rate=cal.learning_rate,
-                        max_iterations=cal.max_iterations, stop=stop, on_iteration=progress("reduced"))
+                        max_iterations=cal.max_iterations, stop=stop, on_iteration=progress("reduced"),
+                        stall_iterations=2, stall_tol=1e-5)
         phases.append(("reduced", res))
         current = res.values
         summary["reduced_phase_full_order_loss"] = float(jax.jit(full_loss)(as_params(current)))
