@@ -215,6 +215,7 @@ class AdaptiveConfig:
     fixed_snapshot_steps: int = 1000
     indicator_tolerance: float = 1e-2
     indicator: bool = True
+    lifting: bool = True
 
 
 @dataclass(frozen=True)
@@ -586,6 +587,7 @@ _FIELDS: dict[str, tuple[_F, ...]] = {
         _f("fixed_snapshot_steps", integer(2), "steps", "the runs without updates take their basis from the first this many steps"),
         _f("indicator_tolerance", number(0), "-", "tolerance of the mode-update error indicator"),
         _f("indicator", boolean(), "-", "also run indicator-driven updates"),
+        _f("lifting", boolean(), "-", "add the static lifting of the end motion to every updated basis (beyond the paper; false = the paper's bases)"),
     ),
     "calibrate": (
         _f("parameters", _PARAMETERS, "-", "material parameters to fit: " + ", ".join(CALIBRATABLE)),

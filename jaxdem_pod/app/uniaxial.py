@@ -6,7 +6,8 @@ Cases:
 - `rom_fixed_m<m>`: reduced order from t = 0 with the m-mode POD basis of the first
   adaptive.fixed_snapshot_steps displacement fields (every step) of the full run, no updates;
 - `adaptive_T<T>`: cyclic mode updates, cycles of T steps whose first adaptive.n_snapshots steps
-  run full order (paper section 5.1; `reduced.adaptive.run_cyclic`), adaptive.modes modes;
+  run full order (paper section 5.1; `reduced.adaptive.run_cyclic`), adaptive.modes modes, plus
+  (adaptive.lifting, beyond the paper) the static lifting of the end motion in every basis;
 - `adaptive_indicator`: updates when the damage-growth indicator passes
   adaptive.indicator_tolerance (`reduced.adaptive.run_indicator`).
 
@@ -125,8 +126,17 @@ def _adaptive_result(ctx: Context, out: ad.AdaptiveRun, attrs: dict, full):
     return _result(ctx, out.recording, out.timings, attrs, full, extra=extra, units=units)
 
 
-def run_adaptive(ctx: Context, setup, name: str, full, cycle_steps: int | None):
-    """Cyclic (cycle_steps given) or indicator-driven updates through the runner's `simulate`."""
+def end_lifting(model) -> np.ndarray:
+    """[3N, 1]: the static lifting (`rom.static_lifting`, undamaged state) of the loaded end's
+    motion, m per m of end displacement."""
+    d = np.asarray(model.loads.displacement(model.dt) - model.loads.displacement(0.0))
+    state = dy.initial_state(model, dy.full_map(model))
+    return rom.static_lifting(model, state, d / np.abs(d).max())[:, None]
+
+
+def run_adaptive(ctx: Context, setup, name: str, full, cycle_steps: int | None, lifting=None):
+    """Cyclic (cycle_steps given) or indicator-driven updates through the runner's `simulate`;
+    `lifting` ([3N, e] or None) joins every updated basis."""
     cfg, a = ctx.config, ctx.config.adaptive
     model = setup.model
     cmap = dy.full_map(model)
@@ -135,15 +145,16 @@ def run_adaptive(ctx: Context, setup, name: str, full, cycle_steps: int | None):
         case = label.replace("/", "_").replace("@", "_")
         return ctx.simulate(case, model, cmap, state, n_steps, recorder, label=label)
 
-    common = dict(n_snapshots=a.n_snapshots, n_modes=a.modes, simulate=simulate, label=name)
+    common = dict(n_snapshots=a.n_snapshots, n_modes=a.modes, simulate=simulate, label=name, lifting=lifting)
     state = dy.initial_state(model, cmap)
     if cycle_steps is not None:
         out = ad.run_cyclic(model, state, cfg.time.steps, setup.recorder(), cycle_steps=cycle_steps, **common)
-        attrs = {"kind": "adaptive", "cycle_steps": cycle_steps, "n_modes": a.modes}
+        attrs = {"kind": "adaptive", "cycle_steps": cycle_steps, "n_modes": a.modes, "lifting": lifting is not None}
     else:
         out = ad.run_indicator(model, state, cfg.time.steps, setup.recorder(), tolerance=a.indicator_tolerance,
                                **common)
-        attrs = {"kind": "adaptive_indicator", "indicator_tolerance": a.indicator_tolerance, "n_modes": a.modes}
+        attrs = {"kind": "adaptive_indicator", "indicator_tolerance": a.indicator_tolerance, "n_modes": a.modes,
+                 "lifting": lifting is not None}
     return _adaptive_result(ctx, out, attrs, full)
 
 
@@ -179,11 +190,14 @@ def run(ctx: Context) -> str:
             ctx.write(name, run_fixed(ctx, setup, name, basis, full))
         results[name] = ctx.read(name)
     runs = [(f"adaptive_T{t}", t) for t in a.cycle_steps] + ([("adaptive_indicator", None)] if a.indicator else [])
+    lifting = None
     for name, t in runs:
         if not ctx.wanted(name):
             continue
         if not ctx.done(name):
-            ctx.write(name, run_adaptive(ctx, setup, name, full, t))
+            if a.lifting and lifting is None:
+                lifting = end_lifting(model)
+            ctx.write(name, run_adaptive(ctx, setup, name, full, t, lifting))
         results[name] = ctx.read(name)
     return _report(ctx, results, yade_check(cfg, full))
 

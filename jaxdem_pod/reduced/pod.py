@@ -42,8 +42,10 @@ def snapshot_matrix(fields, free, mean_removal: bool = False):
     if fields.shape[0] < 1:
         raise ValueError("snapshots: need at least one snapshot")
     x = fields[:, free]
-    mean = x.mean(axis=0) if mean_removal else np.zeros(x.shape[1])
     full_mean = np.zeros(free.shape[0])
+    if not mean_removal:
+        return x.T, full_mean  # no second copy: large snapshot sets (60k DOFs x 10k) are GBs each
+    mean = x.mean(axis=0)
     full_mean[free] = mean
     return (x - mean).T, full_mean
 
@@ -76,7 +78,7 @@ def _thin_svd(x: np.ndarray, method: str, rank: int | None, seed: int):
         p = min(r + 10, min(n, f))
         rng = np.random.default_rng(seed)
         y = x @ rng.standard_normal((f, p))
-        for _ in range(2):
+        for _ in range(3):
             y = x @ (x.T @ np.linalg.qr(y)[0])
         q = np.linalg.qr(y)[0]
         ub, s, _ = np.linalg.svd(q.T @ x, full_matrices=False)
@@ -93,7 +95,13 @@ def pod_basis(fields, free, *, n_modes: int | None = None, energy_tol: float | N
     positive) so that bases are reproducible.
     """
     x, mean = snapshot_matrix(fields, free, mean_removal)
-    u, s = _thin_svd(x, method, n_modes, seed)
+    rank = n_modes
+    if method == "auto" and n_modes is not None and energy_tol is None and 4 * max(n_modes, 100) < min(x.shape):
+        # A few modes of a large snapshot matrix (the plate's 5000 snapshots): a randomized
+        # range finder of rank >= 100 with three power iterations gets the leading modes to
+        # round-off at a fraction of the full decomposition's cost; values then holds rank entries.
+        method, rank = "randomized", max(n_modes, 100)
+    u, s = _thin_svd(x, method, rank, seed)
     values = s ** 2
     nonzero = int(np.sum(s > s[0] * 1e-13)) if s.size and s[0] > 0 else 0
     if nonzero == 0:

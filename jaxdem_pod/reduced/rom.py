@@ -95,7 +95,7 @@ def stiffness_operator(model: dy.Model, state: dy.State, u, v, dt):
 
 
 def static_lifting(model: dy.Model, state: dy.State, direction, *, rtol: float = 1e-9,
-                   max_iterations: int = 20_000) -> np.ndarray:
+                   max_iterations: int = 20_000, guess=None) -> np.ndarray:
     """psi [3N] (m per m): the quasi-static response of the free DOFs to a unit displacement of
     the prescribed DOFs along `direction` ([3N], only its prescribed entries count), i.e. the
     solution of K_ff psi = -K_fp d with the tangent K of the force at `state` (zero on the
@@ -105,7 +105,7 @@ def static_lifting(model: dy.Model, state: dy.State, direction, *, rtol: float =
     free spheres next to a driven face see the face move against a field confined to the POD
     span (the lifting that the paper leaves to future work). K_ff must be symmetric positive
     definite, which holds for the undamaged elastic state of a supported specimen; raises
-    ValueError when the solve does not converge.
+    ValueError when the solve does not converge. `guess`: a starting psi (e.g. an earlier one).
     """
     cmap = dy.full_map(model)
     u, v = _state_displacements(model, cmap, state, model.dt)
@@ -120,7 +120,8 @@ def static_lifting(model: dy.Model, state: dy.State, direction, *, rtol: float =
         return _force_at(model, state, u + delta, v + delta / model.dt, model.dt)
 
     rhs = jnp.where(free, jax.jvp(f_of_prescribed, (jnp.zeros_like(u),), (d,))[1], 0.0)
-    psi, _ = jax.jit(lambda b: jax.scipy.sparse.linalg.cg(kop, b, tol=rtol, maxiter=max_iterations))(rhs)
+    x0 = jnp.zeros_like(rhs) if guess is None else jnp.where(free, jnp.asarray(guess).reshape(rhs.shape), 0.0)
+    psi, _ = jax.jit(lambda b, x: jax.scipy.sparse.linalg.cg(kop, b, x, tol=rtol, maxiter=max_iterations))(rhs, x0)
     residual = float(jnp.linalg.norm(kop(psi) - rhs) / jnp.linalg.norm(rhs))
     if not np.isfinite(residual) or residual > 1e3 * rtol:
         raise ValueError(f"static_lifting: conjugate gradients did not converge (relative residual "
