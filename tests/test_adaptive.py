@@ -104,18 +104,21 @@ def test_indicator_updates_follow_damage(pulled_block):
         assert s.ke_jump < TOL and s.u_jump < TOL, s
 
 
-def _lifting(model):
+@pytest.fixture(scope="module")
+def lifting(pulled_block):
+    """(end motion direction d, its static lifting psi), [3N] each."""
+    model = pulled_block[0]
     d = np.asarray(model.loads.displacement(model.dt) - model.loads.displacement(0.0))
-    return d / np.abs(d).max(), rom.static_lifting(model, dy.initial_state(model, dy.full_map(model)),
-                                                     d / np.abs(d).max())
+    d = d / np.abs(d).max()
+    return d, rom.static_lifting(model, dy.initial_state(model, dy.full_map(model)), d)
 
 
-def test_static_lifting_is_in_equilibrium(pulled_block):
+def test_static_lifting_is_in_equilibrium(pulled_block, lifting):
     """The prescribed motion d plus its lifting psi is a static equilibrium of the free DOFs: the
     internal force of the displacement eps (d + psi) vanishes on them to first order, while eps d
     alone leaves the spheres next to the driven face unbalanced; psi stays zero on prescribed DOFs."""
     model, _, _ = pulled_block
-    d, psi = _lifting(model)
+    d, psi = lifting
     free = np.asarray(model.free)
     assert np.all(psi[~free] == 0) and np.any(psi[free] != 0)
     state = dy.initial_state(model, dy.full_map(model))
@@ -134,9 +137,9 @@ def test_static_lifting_is_in_equilibrium(pulled_block):
     assert 0 < psi_y.mean() < 1 and psi_y.min() > -0.1 and psi_y.max() < 1.1
 
 
-def test_cyclic_run_with_lifting_is_continuous_and_holds_the_mode(pulled_block):
+def test_cyclic_run_with_lifting_is_continuous_and_holds_the_mode(pulled_block, lifting):
     model, recorder, _ = pulled_block
-    _, psi = _lifting(model)
+    _, psi = lifting
     full = dy.full_map(model)
     out = ad.run_cyclic(model, dy.initial_state(model, full), 300, recorder, cycle_steps=100, n_snapshots=30,
                         n_modes=8, lifting=psi[:, None])

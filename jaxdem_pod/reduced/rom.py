@@ -6,6 +6,7 @@ Eq. 20's stray leading Phi). Prescribed DOFs follow the loads exactly (Phi has z
 """
 from __future__ import annotations
 
+import functools
 import math
 
 import jax
@@ -107,12 +108,24 @@ def static_lifting(model: dy.Model, state: dy.State, direction, *, rtol: float =
     definite, which holds for the undamaged elastic state of a supported specimen; raises
     ValueError when the solve does not converge. `guess`: a starting psi (e.g. an earlier one).
     """
+    d = jnp.where(model.free, 0.0, jnp.asarray(direction, dtype=jnp.float64))
+    if not bool(jnp.any(d != 0)):
+        raise ValueError("direction: zero on every prescribed DOF")
+    x0 = jnp.zeros_like(d) if guess is None else jnp.where(model.free, jnp.asarray(guess).reshape(d.shape), 0.0)
+    psi, residual = _lifting_solve(model, state, d, x0, rtol, max_iterations)
+    residual = float(residual)
+    if not np.isfinite(residual) or residual > 1e3 * rtol:
+        raise ValueError(f"static_lifting: conjugate gradients did not converge (relative residual "
+                         f"{residual:.3g}); K_ff is not positive definite at this state")
+    return np.asarray(psi)
+
+
+@functools.partial(jax.jit, static_argnums=(4, 5))
+def _lifting_solve(model, state, d, x0, rtol, max_iterations):
+    """(psi, relative residual) of K_ff psi = -K_fp d, one compiled call (linearisation included)."""
     cmap = dy.full_map(model)
     u, v = _state_displacements(model, cmap, state, model.dt)
     free = model.free
-    d = jnp.where(free, 0.0, jnp.asarray(direction, dtype=u.dtype))
-    if not bool(jnp.any(d != 0)):
-        raise ValueError("direction: zero on every prescribed DOF")
     kop = stiffness_operator(model, state, u, v, model.dt)
 
     def f_of_prescribed(delta):
@@ -120,13 +133,9 @@ def static_lifting(model: dy.Model, state: dy.State, direction, *, rtol: float =
         return _force_at(model, state, u + delta, v + delta / model.dt, model.dt)
 
     rhs = jnp.where(free, jax.jvp(f_of_prescribed, (jnp.zeros_like(u),), (d,))[1], 0.0)
-    x0 = jnp.zeros_like(rhs) if guess is None else jnp.where(free, jnp.asarray(guess).reshape(rhs.shape), 0.0)
-    psi, _ = jax.jit(lambda b, x: jax.scipy.sparse.linalg.cg(kop, b, x, tol=rtol, maxiter=max_iterations))(rhs, x0)
-    residual = float(jnp.linalg.norm(kop(psi) - rhs) / jnp.linalg.norm(rhs))
-    if not np.isfinite(residual) or residual > 1e3 * rtol:
-        raise ValueError(f"static_lifting: conjugate gradients did not converge (relative residual "
-                         f"{residual:.3g}); K_ff is not positive definite at this state")
-    return np.asarray(jnp.where(free, psi, 0.0))
+    psi, _ = jax.scipy.sparse.linalg.cg(kop, rhs, x0, tol=rtol, maxiter=max_iterations)
+    residual = jnp.linalg.norm(kop(psi) - rhs) / jnp.linalg.norm(rhs)
+    return jnp.where(free, psi, 0.0), residual
 
 
 def _state_displacements(model, cmap, state, dt):
