@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 import jaxdem_pod  # noqa: F401  (float64)
-from jaxdem_pod.app import config as cf
+from jaxdem_pod.app import config as cf, io
 from jaxdem_pod.dem import specimen as sp
 from jaxdem_pod.studies import calibrate as cal
 
@@ -55,7 +55,10 @@ def test_results_layout(tiny):
                     "cost_per_iteration_reduced_s"):
             assert key in g.attrs, key
         assert f.attrs["complete"]
+        assert g.attrs["reduced_step_multiple"] >= 1
     assert not list(path.parent.glob("*.tmp"))
+    text = io.describe(path)
+    assert "calibration:" in text and "density" in text and "loss" in text
 
 
 def test_rejects_unknown_optimizer():

@@ -533,6 +533,10 @@ def describe(path, config_lines: int = 8) -> str:
         lines.append(f"cases: {len(names)}")
         for name in names:
             lines.extend(_describe_case(name, f[name]))
+        if "calibration" in f and "calibration" not in names:
+            # `jaxdem-pod calibrate` results: fitted values, loss history, summary attributes.
+            lines.append("calibration:")
+            lines.extend(_describe_case("calibration", f["calibration"])[1:])
         if CHECKPOINTS in f:
             lines.append(f"checkpoints: {', '.join(f[CHECKPOINTS].keys())}")
     return "\n".join(lines)
