@@ -171,3 +171,24 @@ def test_uniaxial_smoke(tmp_path):
         assert cases["adaptive_T30"].attrs["full_order_steps"] == 20
         assert cases["full"]["stress"][10] > 0  # tension positive
     assert (tmp_path / "uniaxial_tension.md").exists()
+
+
+def test_reduced_stretches_take_the_bases_stable_step(pulled_block):
+    """max_step_multiple > 1: reduced stretches take k base steps at a time where their basis'
+    stable step allows (full-order stretches never do); records stay on base steps (every k in a
+    stretch), the fields on every multiple of the output stride, and the switches continuous."""
+    model, recorder, _ = pulled_block
+    full = dy.full_map(model)
+    out = ad.run_cyclic(model, dy.initial_state(model, full), 300, recorder, cycle_steps=100, n_snapshots=30,
+                        n_modes=4, max_step_multiple=5)
+    reduced = [p for p in out.phases if p.order == "reduced"]
+    assert reduced and all(p.k >= 1 for p in reduced) and any(p.k > 1 for p in reduced)
+    assert all(p.k == 1 for p in out.phases if p.order == "full")
+    for p in reduced:
+        inside = out.recording.steps[(out.recording.steps >= p.start) & (out.recording.steps < p.start + p.steps)]
+        np.testing.assert_array_equal(np.diff(inside), p.k)
+    assert np.all(np.diff(out.recording.steps) > 0)
+    assert out.recording.field_steps.tolist() == list(range(0, 300, recorder.field_stride))
+    for s in out.switches:
+        assert s.ke_jump < TOL and s.u_jump < TOL, s
+    assert np.all(np.isfinite(out.recording.group_force))

@@ -216,6 +216,7 @@ class AdaptiveConfig:
     indicator_tolerance: float = 1e-2
     indicator: bool = True
     lifting: bool = True
+    max_step_multiple: int = 1
 
 
 @dataclass(frozen=True)
@@ -588,6 +589,7 @@ _FIELDS: dict[str, tuple[_F, ...]] = {
         _f("indicator_tolerance", number(0), "-", "tolerance of the mode-update error indicator"),
         _f("indicator", boolean(), "-", "also run indicator-driven updates"),
         _f("lifting", boolean(), "-", "add the static lifting of the end motion to every updated basis (beyond the paper; false = the paper's bases)"),
+        _f("max_step_multiple", integer(1), "-", "reduced stretches take up to this many base steps at a time, within 0.9 x each basis' stable step (1 = the paper's base dt)"),
     ),
     "calibrate": (
         _f("parameters", _PARAMETERS, "-", "material parameters to fit: " + ", ".join(CALIBRATABLE)),

@@ -165,13 +165,14 @@ def plot_time_series(time, series: Mapping[str, Sequence[float]], path, ylabel: 
 
     Args:
         time: s, [n]; drawn in ms.
-        series: ``{label: values [n]}``.
+        series: ``{label: values [n]}``, or ``{label: (time [n_i] s, values [n_i])}`` for a
+            history on its own time axis (e.g. a run whose reduced stretches take larger steps).
         ylabel: y-axis label including its units, e.g. "|u_y| [m]".
     """
-    t_ms = np.asarray(time, dtype=float) * 1e3
     fig, ax = plt.subplots(figsize=(7.5, 4.2), layout="constrained")
     for label, values in series.items():
-        ax.plot(t_ms, np.asarray(values, dtype=float), lw=0.9, label=label)
+        t, y = values if isinstance(values, tuple) else (time, values)
+        ax.plot(np.asarray(t, dtype=float) * 1e3, np.asarray(y, dtype=float), lw=0.9, label=label)
     if logy:
         ax.set_yscale("log")
     ax.set_xlabel("time [ms]")

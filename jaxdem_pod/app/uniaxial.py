@@ -121,8 +121,10 @@ def _adaptive_result(ctx: Context, out: ad.AdaptiveRun, attrs: dict, full):
              "max_switch_u_jump": max((s.u_jump for s in sw), default=0.0)}
     extra = {"phase_start": np.array([p.start for p in out.phases]),
              "phase_full_order": np.array([p.order == "full" for p in out.phases]),
+             "phase_step_multiple": np.array([p.k for p in out.phases]),
              "indicator": out.indicator}
-    units = {"extra/phase_start": "step", "extra/phase_full_order": "1", "extra/indicator": "step, 1"}
+    units = {"extra/phase_start": "step", "extra/phase_full_order": "1", "extra/phase_step_multiple": "1",
+             "extra/indicator": "step, 1"}
     return _result(ctx, out.recording, out.timings, attrs, full, extra=extra, units=units)
 
 
@@ -141,20 +143,22 @@ def run_adaptive(ctx: Context, setup, name: str, full, cycle_steps: int | None, 
     model = setup.model
     cmap = dy.full_map(model)
 
-    def simulate(model, cmap, state, n_steps, recorder, label):
+    def simulate(model, cmap, state, n_steps, recorder, label, k=1):
         case = label.replace("/", "_").replace("@", "_")
-        return ctx.simulate(case, model, cmap, state, n_steps, recorder, label=label)
+        return ctx.simulate(case, model, cmap, state, n_steps, recorder, label=label, k=k)
 
-    common = dict(n_snapshots=a.n_snapshots, n_modes=a.modes, simulate=simulate, label=name, lifting=lifting)
+    common = dict(n_snapshots=a.n_snapshots, n_modes=a.modes, simulate=simulate, label=name, lifting=lifting,
+                  max_step_multiple=a.max_step_multiple)
     state = dy.initial_state(model, cmap)
     if cycle_steps is not None:
         out = ad.run_cyclic(model, state, cfg.time.steps, setup.recorder(), cycle_steps=cycle_steps, **common)
-        attrs = {"kind": "adaptive", "cycle_steps": cycle_steps, "n_modes": a.modes, "lifting": lifting is not None}
+        attrs = {"kind": "adaptive", "cycle_steps": cycle_steps, "n_modes": a.modes, "lifting": lifting is not None,
+                 "max_step_multiple": a.max_step_multiple}
     else:
         out = ad.run_indicator(model, state, cfg.time.steps, setup.recorder(), tolerance=a.indicator_tolerance,
                                **common)
         attrs = {"kind": "adaptive_indicator", "indicator_tolerance": a.indicator_tolerance, "n_modes": a.modes,
-                 "lifting": lifting is not None}
+                 "lifting": lifting is not None, "max_step_multiple": a.max_step_multiple}
     return _adaptive_result(ctx, out, attrs, full)
 
 
@@ -218,7 +222,7 @@ def _report(ctx: Context, results: dict, yade: dict | None) -> str:
         plots.plot_stress_strain({"full": (full.strain, full.stress), **{n: (r.strain, r.stress) for n, r in adaptive.items()}},
                                  out / f"{stem}_fig13_adaptive.png",
                                  title=f"{mode}: adaptive mode updates vs full order (Fig. 13)"),
-        plots.plot_time_series(full.time, {n: np.abs(r.probe_displacement[:, 1]) for n, r in results.items()},
+        plots.plot_time_series(full.time, {n: (r.time, np.abs(r.probe_displacement[:, 1])) for n, r in results.items()},
                                out / f"{stem}_fig14_probe_uy.png", ylabel="|u_y| of P [m]",
                                title=f"{mode}: |u_y| of probe P (Fig. 14)"),
     ]

@@ -40,13 +40,13 @@ from ..dem import dynamics as dy
 from ..pytree import replace
 from . import pod, rom
 
-# simulate(model, cmap, state, n_steps, recorder, label) -> (state, recording, timings); the app
+# simulate(model, cmap, state, n_steps, recorder, label, k=1) -> (state, recording, timings); the app
 # passes its runner's `Context.simulate` (progress, blow-up guard), the default is `dy.simulate`.
 Simulate = Callable[..., tuple]
 
 
-def _plain_simulate(model, cmap, state, n_steps, recorder, label):
-    return dy.simulate(model, cmap, state, n_steps, recorder)
+def _plain_simulate(model, cmap, state, n_steps, recorder, label, k=1):
+    return dy.simulate(model, cmap, state, n_steps, recorder, k=k)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -64,12 +64,14 @@ class Switch:
 
 @dataclasses.dataclass(frozen=True)
 class Phase:
-    """One stretch of steps [start, start + steps) in one order; n_modes = 0 for full order."""
+    """One stretch of base steps [start, start + steps) in one order; n_modes = 0 for full order;
+    k base steps per integrator step."""
 
     order: str  # "full" or "reduced"
     start: int
     steps: int
     n_modes: int
+    k: int = 1
 
 
 @dataclasses.dataclass
@@ -168,9 +170,12 @@ def _keep_fields(rec: dy.Recording, stride: int) -> dy.Recording:
 class _Runner:
     """Bookkeeping shared by the schedules: phases, switches, records and timings."""
 
-    def __init__(self, model, state, recorder, simulate, n_modes, label, lifting=None):
+    def __init__(self, model, state, recorder, simulate, n_modes, label, lifting=None, max_step_multiple=1,
+                 safety=0.9):
         self.model, self.state, self.recorder = model, state, recorder
         self.lifting = lifting
+        self.max_step_multiple, self.safety = int(max_step_multiple), safety
+        self.k = 1  # base steps per reduced step of the current basis
         self.simulate, self.n_modes, self.label = simulate, n_modes, label
         self.stride = recorder.field_stride
         self.parts: list[dy.Recording] = []
@@ -184,20 +189,22 @@ class _Runner:
     def step(self) -> int:
         return int(self.state.n)
 
-    def _run(self, cmap, n_steps, stride, order, n_modes):
+    def _run(self, cmap, n_steps, stride, order, n_modes, k=1):
+        """n_steps base steps taken k at a time; stride: base steps between field records."""
         start = self.step
-        state, rec, timings = self.simulate(self.model, cmap, self.state, n_steps, _with_stride(self.recorder, stride),
-                                            f"{self.label}/{order}@{start}")
+        state, rec, timings = self.simulate(self.model, cmap, self.state, n_steps // k,
+                                            _with_stride(self.recorder, stride // k), f"{self.label}/{order}@{start}",
+                                            k=k)
         for key in self.timings:
             self.timings[key] += float(timings.get(key, 0.0))
         self.state = state
         self.parts.append(rec)
         if self.phases and self.phases[-1].order == order and self.phases[-1].n_modes == n_modes \
-                and self.phases[-1].start + self.phases[-1].steps == start:
+                and self.phases[-1].k == k and self.phases[-1].start + self.phases[-1].steps == start:
             last = self.phases[-1]
             self.phases[-1] = dataclasses.replace(last, steps=last.steps + n_steps)
         else:
-            self.phases.append(Phase(order, start, n_steps, n_modes))
+            self.phases.append(Phase(order, start, n_steps, n_modes, k))
         return rec
 
     def full_snapshots(self, n_steps: int) -> None:
@@ -218,12 +225,21 @@ class _Runner:
         self.bases.append(basis)
         self.rmap, self.state, sw = enter_reduced(self.model, basis, self.state, self.lifting)
         self.switches.append(sw)
+        self.k = 1
+        if self.max_step_multiple > 1:
+            # The reduced stable step of this basis at the switch state (Phi^T K Phi by JVPs).
+            dt_crit = rom.critical_time_step(rom.reduced_omega_max(self.model, self.rmap, self.state))
+            self.k = min(self.max_step_multiple, rom.step_multiple(self.model.dt, dt_crit, safety=self.safety,
+                                                                   load_period=self.model.loads.fastest_period()))
 
     def reduced(self, n_steps: int) -> None:
         # Field records at every multiple of the output stride inside this stretch: the stretch's
-        # own stride must divide both the output stride and its offset from the last multiple.
+        # own stride must divide both the output stride and its offset from the last multiple,
+        # and the step multiple k must divide that stride and the stretch (else a smaller k).
         stride = math.gcd(self.stride, self.step % self.stride) or self.stride
-        rec = self._run(self.rmap, n_steps, stride, "reduced", int(self.rmap.basis.shape[1]))
+        fit = math.gcd(stride, n_steps)
+        k = max(d for d in range(1, self.k + 1) if fit % d == 0)
+        rec = self._run(self.rmap, n_steps, stride, "reduced", int(self.rmap.basis.shape[1]), k)
         self.parts[-1] = _keep_fields(rec, self.stride)
         return rec
 
@@ -238,15 +254,18 @@ class _Runner:
 
 def run_cyclic(model: dy.Model, state: dy.State, n_steps: int, recorder: dy.Recorder, *, cycle_steps: int,
                n_snapshots: int, n_modes: int, simulate: Simulate = _plain_simulate,
-               label: str = "adaptive", lifting=None) -> AdaptiveRun:
+               label: str = "adaptive", lifting=None, max_step_multiple: int = 1) -> AdaptiveRun:
     """Cyclic mode updates (paper section 5.1): every cycle of `cycle_steps` steps starts with
     `n_snapshots` full-order steps (snapshots every step), then runs reduced order with their
     `n_modes`-mode POD basis (plus `lifting`, [3N, e] columns such as `rom.static_lifting`, and
-    the switch velocity) to the end of the cycle. The run starts and ends in full order (the
-    returned state is a full-order state)."""
+    the switch velocity) to the end of the cycle. With max_step_multiple > 1 the reduced stretches
+    take k base steps at a time, k the largest multiple within 0.9 x the basis' own stable step
+    (2 / omega_max of Phi^T K Phi, Phi^T M Phi at the switch), at most max_step_multiple; their
+    records are then every k base steps. The run starts and ends in full order (the returned state
+    is a full-order state)."""
     if not 1 <= n_snapshots <= cycle_steps:
         raise ValueError(f"n_snapshots: must be in 1..cycle_steps = {cycle_steps} (got {n_snapshots})")
-    run = _Runner(model, state, recorder, simulate, n_modes, label, lifting)
+    run = _Runner(model, state, recorder, simulate, n_modes, label, lifting, max_step_multiple)
     done = 0
     while done < n_steps:
         in_cycle = min(cycle_steps, n_steps - done)
@@ -261,14 +280,14 @@ def run_cyclic(model: dy.Model, state: dy.State, n_steps: int, recorder: dy.Reco
 
 def run_indicator(model: dy.Model, state: dy.State, n_steps: int, recorder: dy.Recorder, *, n_snapshots: int,
                   n_modes: int, tolerance: float, check_every: int = 30, simulate: Simulate = _plain_simulate,
-                  label: str = "indicator", lifting=None) -> AdaptiveRun:
+                  label: str = "indicator", lifting=None, max_step_multiple: int = 1) -> AdaptiveRun:
     """Indicator-driven mode updates: `n_snapshots` full-order steps build a basis, then reduced
     order runs in chunks of `check_every` steps (a multiple of the recorder's field stride keeps
     one compiled chunk shape); after each chunk the indicator, the growth of the mean bond damage
     since the basis was built, is compared with `tolerance` and, when larger, the run returns to
     full order for n_snapshots steps and rebuilds the basis from them (plus `lifting` and the switch
-    velocity, as in `run_cyclic`). indicator rows: (step, value)."""
-    run = _Runner(model, state, recorder, simulate, n_modes, label, lifting)
+    velocity, and the step multiple, as in `run_cyclic`). indicator rows: (step, value)."""
+    run = _Runner(model, state, recorder, simulate, n_modes, label, lifting, max_step_multiple)
     checks = []
     end = int(state.n) + n_steps
     while run.step < end:
