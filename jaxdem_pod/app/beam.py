@@ -11,7 +11,7 @@ import numpy as np
 from ..dem import dynamics as dy
 from ..dem import model as md
 from ..reduced import pod, rom
-from . import metrics, plots, report
+from . import hyper_case, metrics, plots, report
 from .build import build_setup
 from .experiments import Context, case_result
 
@@ -88,8 +88,10 @@ def run(ctx: Context) -> str:
     if hr is not None and ctx.wanted(f"hrom_m{hr.modes}") and hr.modes <= basis.modes.shape[1]:
         name = f"hrom_m{hr.modes}"
         if not ctx.done(name):
-            ctx.write(name, run_hyper_reduced(ctx, name, setup, basis.truncate(hr.modes), full,
-                                              results.get(f"rom_m{hr.modes}")), setup.specimen)
+            ctx.write(name, hyper_case.run_hyper_reduced(
+                ctx, name, model, setup.probe, lambda s: setup.recorder(field_stride=s), basis.truncate(hr.modes),
+                full, results.get(f"rom_m{hr.modes}"), n_steps=steps, field_stride=stride,
+                training_steps=min(cfg.snapshots.steps, steps)), setup.specimen)
         results[name] = ctx.read(name)
 
     summary = _report(ctx, setup, basis, full, results, rows)
@@ -129,56 +131,6 @@ def run_reduced(ctx: Context, name: str, setup, basis: pod.Basis, full) -> "io.C
         if PAPER_RMSE.get(basis.n_modes) is not None:
             attrs["paper_rmse_percent"] = PAPER_RMSE[basis.n_modes]
     return case_result(recording, timings, modes=basis.modes, pod_values=basis.values, dt=k * model.dt, attrs=attrs)
-
-
-def run_hyper_reduced(ctx: Context, name: str, setup, basis: pod.Basis, full, plain=None,
-                      training_steps: int | None = None) -> "io.CaseResult":  # noqa: F821
-    """Undamped hyper-reduced (ECSW) run: the plain reduced model of `run_reduced` with the force
-    replaced by a weighted sum over sampled bonds (reduced.hyper), integrated by the same scan.
-
-    Training replays the plain reduced run over the basis' training window (snapshots.steps, or
-    training_steps) and fits the weights to hyper_reduction.tolerance. `plain`: the rom case of the
-    same basis, if run, for the error and per-step cost against it.
-    """
-    import time
-
-    from ..reduced import hyper
-
-    cfg = ctx.config
-    model = setup.model
-    rmap = rom.reduced_map(model, basis)
-    dt_crit = rom.critical_time_step(rom.reduced_omega_max(model, rmap))
-    k = rom.step_multiple(model.dt, dt_crit, safety=cfg.rom.safety, load_period=model.loads.fastest_period(),
-                          min_steps_per_period=cfg.rom.min_steps_per_period, divides=cfg.output.field_stride)
-    n_train = min(training_steps or cfg.snapshots.steps, cfg.time.steps) // k
-    t0 = time.perf_counter()
-    # At most ~200 training frames: enough rows (frames x modes) for the fit, bounded memory [T, S, m].
-    g = hyper.training_contributions(model, rmap, rmap.basis, dy.initial_state(model, rmap), n_train,
-                                     max(1, -(-n_train // 200)), k=k)
-    t1 = time.perf_counter()
-    sampling = hyper.fit_weights(g, cfg.hyper_reduction.tolerance)
-    t2 = time.perf_counter()
-    sub = hyper.sub_model(model, rmap, sampling, [setup.probe])
-    n_steps = cfg.time.steps // k
-    _, rec, timings = ctx.simulate(name, sub.model, sub.cmap, dy.initial_state(sub.model, sub.cmap), n_steps,
-                                   sub.recorder(setup.recorder(field_stride=cfg.output.field_stride // k)), k=k)
-    rec = dy.Recording(**{**rec.__dict__, "fields": hyper.full_fields(model, rmap, sub, rec), "sphere_damage": None})
-    attrs = {"kind": "hyper_reduced", "n_modes": basis.n_modes, "k": k, "dt_critical_s": dt_crit,
-             "tolerance": sampling.tolerance, "training_residual": sampling.residual,
-             "n_sampled_bonds": sub.n_bonds, "n_sampled_contacts": sub.n_contacts,
-             "n_bonds": model.bonds.size, "n_sub_spheres": int(sub.spheres.size),
-             "training_frames": int(g.shape[0]), "training_time_s": t1 - t0, "fit_time_s": t2 - t1,
-             "step_cost_s": timings["wall_time_s"] / n_steps}
-    for ref, key in ((full, "rmse_percent"), (plain, "rmse_vs_rom_percent")):
-        if ref is not None:
-            _, ia, ib = np.intersect1d(ref.field_steps, rec.field_steps, return_indices=True)
-            attrs[key] = metrics.rmse_percent(ref.fields.reshape(ref.fields.shape[0], -1)[ia],
-                                              rec.fields.reshape(rec.fields.shape[0], -1)[ib])
-    if plain is not None:
-        attrs["rom_step_cost_s"] = plain.wall_time_s / (cfg.time.steps // plain.attrs["k"])
-    extra = {"bond_energy": rec.bond_energy, "sampled_slots": sampling.slots, "weights": sampling.weights}
-    units = {"extra/bond_energy": "J", "extra/sampled_slots": "1", "extra/weights": "1"}
-    return case_result(rec, timings, modes=basis.modes, dt=k * model.dt, extra=extra, units=units, attrs=attrs)
 
 
 def _report(ctx: Context, setup, basis: pod.Basis, full, results, rows) -> str:

@@ -34,7 +34,7 @@ from ..dem import dynamics as dy  # noqa: E402
 from ..dem import model as md  # noqa: E402
 from ..reduced import pod, rom  # noqa: E402
 from ..studies import sweep  # noqa: E402
-from . import metrics, plots, report  # noqa: E402
+from . import hyper_case, metrics, plots, report  # noqa: E402
 from .build import build_setup  # noqa: E402
 from .experiments import Context, case_result  # noqa: E402
 
@@ -55,6 +55,8 @@ def case_names(config) -> list[str]:
     if s.kfold:
         for prefix in ("kfold_truth", "kfold"):
             names += [f"{prefix}/{rho_name(r)}" for r in s.train_densities]
+    if config.hyper_reduction is not None:
+        names += [f"hrom/{rho_name(r)}" for r in s.predict_densities]
     return names
 
 
@@ -235,6 +237,26 @@ def run(ctx: Context) -> str:
             if ctx.wanted(n) and not ctx.done(n):
                 ctx.write(n, preds[n])
 
+    hrom = {}
+    hr = cfg.hyper_reduction
+    if hr is not None and want("hrom") and pooled is not None:
+        # One hyper-reduced prediction per unseen density (weights trained on its own replay of
+        # the plain reduced run over the whole horizon), in the pooled basis cut to hr.modes, at
+        # the rom batch's step so that the two compare step for step.
+        basis = pooled.truncate(min(hr.modes, pooled.n_modes))
+        for d, model in zip(pred_d, sweep.material_batch(p.model, density=pred_d)):
+            n = f"hrom/{rho_name(d)}"
+            if not ctx.done(n):
+                t0 = _time.perf_counter()
+                res = hyper_case.run_hyper_reduced(
+                    ctx, n, model, p.setup.probe, p.recorder, basis, truth.get(f"full/{rho_name(d)}"),
+                    preds.get(f"rom/{rho_name(d)}"), n_steps=p.steps, field_stride=p.stride, training_steps=p.steps,
+                    k=preds[f"rom/{rho_name(d)}"].attrs["k"] if f"rom/{rho_name(d)}" in preds else None)
+                res.attrs["density"] = float(d)
+                p._time("hrom", _time.perf_counter() - t0)
+                ctx.write(n, res)
+            hrom[n] = ctx.read(n)
+
     kfold, ktruth = {}, {}
     if s.kfold and (want("kfold") or want("kfold_truth")):
         ktruth = _full_cases(ctx, p, "kfold_truth", train_d, 0.0, need=want("kfold"))
@@ -251,7 +273,7 @@ def run(ctx: Context) -> str:
 
     for key, v in p.timings.items():
         ctx.writer.set_attr(f"time_{key.replace(' ', '_').replace('(', '').replace(')', '')}_s", v)
-    return _report(ctx, p, pooled, truth, preds, own, kfold, pred_d, train_d)
+    return _report(ctx, p, pooled, truth, preds, own, kfold, pred_d, train_d, hrom)
 
 
 def _geometry_figure(p: _Plate, path):
@@ -294,7 +316,7 @@ def _panels(path, densities, series_of, ylabel: str, title: str, logy: bool = Fa
     return path
 
 
-def _report(ctx: Context, p: _Plate, pooled, truth, preds, own, kfold, pred_d, train_d) -> str:
+def _report(ctx: Context, p: _Plate, pooled, truth, preds, own, kfold, pred_d, train_d, hrom=None) -> str:
     out, stem = ctx.out_dir, ctx.config.name
     figs = [_geometry_figure(p, out / f"{stem}_fig6_geometry.png")]
     if pooled is not None:
@@ -339,6 +361,12 @@ def _report(ctx: Context, p: _Plate, pooled, truth, preds, own, kfold, pred_d, t
               kfold[f"kfold/{rho_name(d)}"].attrs.get("rmse_percent"), kfold[f"kfold/{rho_name(d)}"].attrs.get("k")]
              for d in train_d if f"kfold/{rho_name(d)}" in kfold]
     ktable = report.markdown_table(["held-out density", "basis from", "RMSE % vs full (kfold_truth)", "k"], krows)
+    hrows = [[r.attrs.get("density"), r.attrs.get("rmse_percent"), r.attrs.get("rmse_vs_rom_percent"),
+              r.attrs.get("n_sampled_bonds"), r.attrs.get("n_bonds"), r.attrs.get("k"),
+              r.attrs.get("rom_step_cost_s", np.nan) / r.attrs["step_cost_s"] if r.attrs.get("step_cost_s") else None]
+             for r in (hrom or {}).values()]
+    htable = report.markdown_table(["density (kg/m^3)", "RMSE % vs full", "RMSE % vs rom", "sampled bonds", "bonds",
+                                    "k", "rom / hrom cost per step"], hrows) if hrows else None
     trows = [[key, v] for key, v in p.timings.items()]
     ttable = report.markdown_table(["part", "wall s (incl. compilation)"], trows)
     sections = [
@@ -346,9 +374,12 @@ def _report(ctx: Context, p: _Plate, pooled, truth, preds, own, kfold, pred_d, t
          f"{p.stride} steps, {ctx.config.sweep.modes} modes)", table3, []),
         ("k-fold validation (leave one training density out)",
          ktable + "\nTruth: the undamped full-order runs stored as cases kfold_truth/<rho>.\n", []),
-        ("Timing split", ttable + f"\nAll runs of one kind are one vmapped batch on {len(jax.devices())} device(s).\n", []),
+        *([("Hyper-reduced predictions (hrom/<rho>, ECSW over bonds)", htable, [])] if htable else []),
+        ("Timing split", ttable + f"\nAll runs of one kind are one vmapped batch on {len(jax.devices())} device(s)"
+                                  " (hrom: one run per density).\n", []),
         ("Figures", "Fig. 6 geometry, Fig. 7 pooled POD values, Fig. 8 first modes, Fig. 9 probe Q u_z, "
                     "Fig. 10 kinetic energy, Table 3 as bars.", figs),
     ]
     report.write_report(out / f"{stem}.md", "Application 2: granular plate, density sweep", sections)
-    return "\n".join(["", "Table 3 (RMSE, %)", table3, "", "k-fold", ktable, "", "Timings", ttable])
+    return "\n".join(["", "Table 3 (RMSE, %)", table3, "", "k-fold", ktable, *(["", "Hyper-reduced", htable] if htable else []),
+                      "", "Timings", ttable])

@@ -1,0 +1,67 @@
+"""The hyper-reduced (ECSW) case of an experiment, shared by the beam (`hrom_m<m>`) and the plate
+(`hrom/rho<value>`): train the bond weights on a replay of the plain reduced run, run the
+sub-model in the one integrator, reconstruct the fields and compare with the full and the plain
+reduced runs."""
+from __future__ import annotations
+
+import time
+from typing import Callable
+
+import numpy as np
+
+from ..dem import dynamics as dy
+from ..reduced import hyper, pod, rom
+from . import metrics
+from .experiments import Context, case_result
+
+
+def run_hyper_reduced(ctx: Context, name: str, model: dy.Model, probe: int, recorder: Callable[[int], dy.Recorder],
+                      basis: pod.Basis, full=None, plain=None, *, n_steps: int, field_stride: int,
+                      training_steps: int, k: int | None = None) -> "io.CaseResult":  # noqa: F821
+    """Undamped hyper-reduced run of `model` in `basis`: the plain reduced model with the force
+    replaced by a weighted sum over sampled bonds (reduced.hyper), integrated by the same scan.
+
+    Training replays the plain reduced run over its first `training_steps` base steps and fits
+    the weights to hyper_reduction.tolerance. recorder(stride) gives the experiment's recorder
+    with fields every `stride` integrator steps; fields land every `field_stride` base steps.
+    `full`, `plain`: the full-order and plain reduced cases to compare with (attributes
+    rmse_percent, rmse_vs_rom_percent, per-step costs), when given. k: base steps per reduced step;
+    default the largest stable multiple (as the plain reduced runs choose it).
+    """
+    cfg = ctx.config
+    rmap = rom.reduced_map(model, basis)
+    dt_crit = rom.critical_time_step(rom.reduced_omega_max(model, rmap))
+    if k is None:
+        k = rom.step_multiple(model.dt, dt_crit, safety=cfg.rom.safety, load_period=model.loads.fastest_period(),
+                              min_steps_per_period=cfg.rom.min_steps_per_period, divides=field_stride)
+    n_train = training_steps // k
+    t0 = time.perf_counter()
+    # At most ~200 training frames: enough rows (frames x modes) for the fit, bounded memory [T, S, m].
+    g = hyper.training_contributions(model, rmap, rmap.basis, dy.initial_state(model, rmap), n_train,
+                                     max(1, -(-n_train // 200)), k=k)
+    t1 = time.perf_counter()
+    sampling = hyper.fit_weights(g, cfg.hyper_reduction.tolerance)
+    t2 = time.perf_counter()
+    sub = hyper.sub_model(model, rmap, sampling, [probe])
+    n_int = n_steps // k
+    _, rec, timings = ctx.simulate(name, sub.model, sub.cmap, dy.initial_state(sub.model, sub.cmap), n_int,
+                                   sub.recorder(recorder(field_stride // k)), k=k)
+    rec = dy.Recording(**{**rec.__dict__, "fields": hyper.full_fields(model, rmap, sub, rec), "sphere_damage": None})
+    attrs = {"kind": "hyper_reduced", "n_modes": basis.n_modes, "k": k, "dt_critical_s": dt_crit,
+             "tolerance": sampling.tolerance, "training_residual": sampling.residual,
+             "n_sampled_bonds": sub.n_bonds, "n_sampled_contacts": sub.n_contacts,
+             "n_bonds": model.bonds.size, "n_sub_spheres": int(sub.spheres.size),
+             "training_frames": int(g.shape[0]), "training_time_s": t1 - t0, "fit_time_s": t2 - t1,
+             "step_cost_s": timings["wall_time_s"] / n_int}
+    for ref, key in ((full, "rmse_percent"), (plain, "rmse_vs_rom_percent")):
+        if ref is not None:
+            _, ia, ib = np.intersect1d(ref.field_steps, rec.field_steps, return_indices=True)
+            attrs[key] = metrics.rmse_percent(ref.fields.reshape(ref.fields.shape[0], -1)[ia],
+                                              rec.fields.reshape(rec.fields.shape[0], -1)[ib])
+    if plain is not None:
+        attrs["rom_step_cost_s"] = plain.wall_time_s / (n_steps // plain.attrs["k"])
+    extra = {"sampled_slots": sampling.slots, "weights": sampling.weights}
+    units = {"extra/sampled_slots": "1", "extra/weights": "1"}
+    if rec.bond_energy is not None:  # recorders with energy: the bounded-energy check of the undamped run
+        extra["bond_energy"], units["extra/bond_energy"] = rec.bond_energy, "J"
+    return case_result(rec, timings, modes=basis.modes, dt=k * model.dt, extra=extra, units=units, attrs=attrs)
