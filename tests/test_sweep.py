@@ -149,12 +149,16 @@ def test_kfold_splits():
 
 
 def test_plate_experiment_smoke(tmp_path):
-    """--steps 60 with 10 snapshots per density and 4 modes: every case is written with its shapes."""
+    """--steps 60 with 10 snapshots per density and 4 modes: every case is written with its shapes.
+    With [hyper_reduction] at tolerance 0 every bond is kept with unit weight, so each hrom/<rho>
+    equals its rom/<rho> prediction (same basis, same step)."""
     from jaxdem_pod.app import config as C, plate
     from jaxdem_pod.app.experiments import run_experiment
 
-    cfg = C.load_config(REPO / "experiments" / "plate_density_sweep.toml",
-                        ["time.steps=60", "time.chunk=30", "sweep.snapshots_per_density=10", "sweep.modes=4"])
+    text = (REPO / "experiments" / "plate_density_sweep.toml").read_text()
+    text += "\n[hyper_reduction]\ntolerance = 0.0\nmodes = 4\n"
+    cfg = C.parse_config(text, base_dir=REPO / "experiments",
+                         overrides=["time.steps=60", "time.chunk=30", "sweep.snapshots_per_density=10", "sweep.modes=4"])
     path = run_experiment(cfg, tmp_path, progress=False)
     names = plate.case_names(cfg)
     for rho in ("3600", "4000", "4400", "4800", "5200"):
@@ -176,28 +180,10 @@ def test_plate_experiment_smoke(tmp_path):
             if name.split("/")[0] in ("rom", "own_basis", "kfold"):
                 assert np.isfinite(root[name].attrs["rmse_percent"])
         assert np.isfinite(root["rom/rho3680"].attrs["rmse_vs_own_basis_percent"])
-    assert (tmp_path / f"{cfg.name}.md").exists()
-
-
-def test_plate_hyper_reduction_at_tolerance_zero_is_the_reduced_run(tmp_path):
-    """[hyper_reduction] on the plate adds hrom/<rho> cases; at tolerance 0 every bond is kept
-    with unit weight, so each equals its rom/<rho> prediction (same basis, same step)."""
-    from jaxdem_pod.app import config as C, plate
-    from jaxdem_pod.app.experiments import run_experiment
-
-    text = (REPO / "experiments" / "plate_density_sweep.toml").read_text()
-    text += "\n[hyper_reduction]\ntolerance = 0.0\nmodes = 4\n"
-    cfg = C.parse_config(text, base_dir=REPO / "experiments",
-                         overrides=["time.steps=30", "time.chunk=30", "sweep.snapshots_per_density=5", "sweep.modes=4",
-                                    "sweep.kfold=false", "sweep.predict_densities=[3680.0]",
-                                    "sweep.train_densities=[3600.0, 4000.0]"])
-    assert "hrom/rho3680" in plate.case_names(cfg)
-    path = run_experiment(cfg, tmp_path, progress=False, only=["full/rho3680", "rom/rho3680", "hrom/rho3680"])
-    with h5py.File(path) as f:
-        for rho in ("rho3680",):
-            h, r = f[f"hrom/{rho}"], f[f"rom/{rho}"]
+        for rho in ("3680", "3910", "4200", "4670", "5050"):
+            h, r = root[f"hrom/rho{rho}"], root[f"rom/rho{rho}"]
             assert h.attrs["n_sampled_bonds"] == h.attrs["n_bonds"] and h.attrs["k"] == r.attrs["k"]
-            assert h.attrs["rmse_vs_rom_percent"] < 1e-8
+            assert h.attrs["rmse_vs_rom_percent"] < 1e-8 and np.isfinite(h.attrs["rmse_percent"])
             np.testing.assert_allclose(h["probe/displacement"][:], r["probe/displacement"][:], rtol=1e-9, atol=1e-20)
-            assert np.isfinite(h.attrs["rmse_percent"])
     assert "Hyper-reduced predictions" in (tmp_path / f"{cfg.name}.md").read_text()
+

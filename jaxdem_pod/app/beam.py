@@ -46,7 +46,13 @@ def run(ctx: Context) -> str:
     model, stride, steps = setup.model, cfg.output.field_stride, cfg.time.steps
     results: dict[str, object] = {}
 
-    basis, snap_rec, snap_state, snap_t = snapshot_basis(ctx, setup)
+    # The damped snapshot run is needed by the damped case and by every reduced one (and their
+    # report figures); a run of the undamped full case alone skips it.
+    need_basis = (ctx.wanted("full_damped") and not ctx.done("full_damped")) or any(
+        ctx.wanted(n) for n in case_names(cfg) if n.startswith(("rom_", "hrom_")))
+    basis = None
+    if need_basis:
+        basis, snap_rec, snap_state, snap_t = snapshot_basis(ctx, setup)
     if ctx.wanted("full_damped") and not ctx.done("full_damped"):
         damped = md.model_with_damping(model, cfg.damping.snapshot)
         cmap = dy.full_map(damped)
@@ -70,7 +76,7 @@ def run(ctx: Context) -> str:
         ctx.write("full_undamped", full, setup.specimen)
 
     rows = []
-    for m in cfg.rom.modes:
+    for m in cfg.rom.modes if basis is not None else ():
         name = f"rom_m{m}"
         if not ctx.wanted(name) or m > basis.modes.shape[1]:
             continue
@@ -85,7 +91,7 @@ def run(ctx: Context) -> str:
                      res.attrs["dt_critical_s"] / model.dt, res.wall_time_s])
 
     hr = cfg.hyper_reduction
-    if hr is not None and ctx.wanted(f"hrom_m{hr.modes}") and hr.modes <= basis.modes.shape[1]:
+    if hr is not None and basis is not None and ctx.wanted(f"hrom_m{hr.modes}") and hr.modes <= basis.modes.shape[1]:
         name = f"hrom_m{hr.modes}"
         if not ctx.done(name):
             ctx.write(name, hyper_case.run_hyper_reduced(
@@ -138,11 +144,13 @@ def _report(ctx: Context, setup, basis: pod.Basis, full, results, rows) -> str:
     out = ctx.out_dir
     stem = cfg.name
     figs = []
-    figs.append(plots.plot_pod_values(basis.values, out / f"{stem}_fig2_pod_values.png", n=100,
-                                      reference={"paper": np.array(PAPER_POV)},
-                                      title="First 100 POD values (raw sum of squares over snapshots, m^2); paper: markers"))
-    figs.append(plots.plot_mode_shapes(setup.specimen.positions, basis.modes[:, :6], out / f"{stem}_fig3_modes.png",
-                                       n=6, view_axes=(1, 2), pod_values=basis.values[:6]))
+    if basis is not None:
+        figs.append(plots.plot_pod_values(basis.values, out / f"{stem}_fig2_pod_values.png", n=100,
+                                          reference={"paper": np.array(PAPER_POV)},
+                                          title="First 100 POD values (raw sum of squares over snapshots, m^2); "
+                                                "paper: markers"))
+        figs.append(plots.plot_mode_shapes(setup.specimen.positions, basis.modes[:, :6], out / f"{stem}_fig3_modes.png",
+                                           n=6, view_axes=(1, 2), pod_values=basis.values[:6]))
     series = {}
     for name in ("full_undamped", "full_damped"):
         if ctx.done(name):
@@ -164,7 +172,8 @@ def _report(ctx: Context, setup, basis: pod.Basis, full, results, rows) -> str:
                                           out / f"{stem}_table2_rmse.png", ylabel="RMSE (%)", xlabel="modes"))
     pov = report.markdown_table(["mode", "POD value (ours, m^2)", "ours / ours[0]", "paper", "paper / paper[0]"],
                                 [[i + 1, basis.values[i], basis.values[i] / basis.values[0], PAPER_POV[i],
-                                  PAPER_POV[i] / PAPER_POV[0]] for i in range(min(6, basis.values.size))])
+                                  PAPER_POV[i] / PAPER_POV[0]] for i in range(min(6, basis.values.size))]
+                                ) if basis is not None else "(no damped snapshot run in this invocation)"
     extra = [[n, r.attrs.get("k"), r.attrs.get("peak_uz_ratio"), r.attrs.get("hf_power_ratio"),
               r.wall_time_s, (ctx.read("full_undamped").wall_time_s / r.wall_time_s) if full is not None and r.wall_time_s else None]
              for n, r in results.items()]
