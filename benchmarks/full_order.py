@@ -1,6 +1,7 @@
 """Full-order step cost: ns per bond-step, steps/s, compile time and peak memory, for the beam and for
-boxes of generated spheres, with the permanent-bond fast path ("fast", what `simulate` uses) and
-the general law on every slot ("general", what `simulate` uses), and a bare linear-spring kernel
+boxes of generated spheres, with the permanent-bond fast path ("fast", what `simulate` uses when
+the bonds cannot break) and the general law on every slot ("general", what `simulate` uses
+otherwise), and a bare linear-spring kernel
 with the same data layout ("floor").
 
     .venv/bin/python benchmarks/full_order.py [--sizes beam,20000,200000] [--engine fast,general]
@@ -81,19 +82,18 @@ def measure(model, probe, driven, engine: str, steps: int, energy: bool = False,
     path = dy.bond_fast_path(model, state) if engine == "fast" else None
     if engine == "fast" and path is None:
         raise RuntimeError("fast path not applicable to this model")
-    table = None if path is None else cpm.host_sphere_table(model.bonds, model.n_spheres, path.degree)
     block = 10 if steps % 10 == 0 else 1
     t0 = time.perf_counter()
-    fn = dy.run_blocks.lower(model, cmap, rec, 1, steps // block, block, state, path, table).compile()
+    fn = dy.run_blocks.lower(model, cmap, rec, 1, steps // block, block, state, path).compile()
     compile_s = time.perf_counter() - t0
-    out = fn(model, cmap, rec, state, table)
+    out = fn(model, cmap, rec, state)
     jax.block_until_ready(out)
     dev_peak = _device_bytes()
     del out
     best_w = best_c = np.inf
     for _ in range(reps):
         t0, c0 = time.perf_counter(), time.process_time()
-        out = fn(model, cmap, rec, state, table)
+        out = fn(model, cmap, rec, state)
         jax.block_until_ready(out)
         best_w = min(best_w, time.perf_counter() - t0)
         best_c = min(best_c, time.process_time() - c0)
@@ -107,22 +107,35 @@ def measure(model, probe, driven, engine: str, steps: int, energy: bool = False,
     }
 
 
+def sphere_table(i, j, n: int):
+    """[K, N] bond index and sign (+1 on the i side, -1 on the j side, 0 for padding) of every
+    sphere's bonds, K the largest degree (host side)."""
+    i, j = np.asarray(i), np.asarray(j)
+    s = i.shape[0]
+    idx = np.concatenate([i, j])
+    slot, sign = np.tile(np.arange(s), 2), np.repeat([1.0, -1.0], s)
+    order = np.argsort(idx, kind="stable")
+    idx_s = idx[order]
+    rank = np.arange(2 * s) - np.searchsorted(idx_s, idx_s, side="left")
+    table, sgn = np.zeros((rank.max() + 1, n), np.int32), np.zeros((rank.max() + 1, n))
+    table[rank, idx_s], sgn[rank, idx_s] = slot[order], sign[order]
+    return table, sgn
+
+
 def measure_floor(model, steps: int, reps: int = 3):
-    """Bare-kernel floor: the same data layout and step structure (gathers of u and v at i and j per
-    component, a per-bond force, assembly through the per-sphere table, a leapfrog update) with a
-    linear spring f = k (w + c dv) instead of the CPM law."""
+    """Bare-kernel floor: the step structure of the engine (gathers of u and v at i and j, a
+    per-bond force, assembly, a leapfrog update) with a linear spring f = k (w + c dv) instead of
+    the CPM law, in its fastest layout here: per-component gathers and assembly by gathers through
+    a per-sphere bond table (the engine's row gathers and scatter-add cost the spring 20 ns per
+    bond-step on the beam instead of 15; for the CPM law they are the faster choice)."""
     import jax.numpy as jnp
     n, nb = model.n_spheres, model.bonds.size
-    degree = int(np.bincount(np.concatenate([np.asarray(model.bonds.i), np.asarray(model.bonds.j)]),
-                             minlength=n).max())
-    table = cpm.host_sphere_table(model.bonds, n, degree)
+    t, sg = (jnp.asarray(a) for a in sphere_table(model.bonds.i, model.bonds.j, n))
     inv_m = 1.0 / np.asarray(model.dof_masses()).reshape(n, 3)
     i, j = model.bonds.i, model.bonds.j
 
     @jax.jit
-    def run(u, v, table, inv_m):
-        t, sg = table
-
+    def run(u, v, inv_m):
         def body(c, _):
             u, v = c
             w = [u[:, a][j] - u[:, a][i] for a in range(3)]
@@ -131,7 +144,7 @@ def measure_floor(model, steps: int, reps: int = 3):
             f = []
             for a in range(3):
                 acc = jnp.zeros(n)
-                for k in range(degree):
+                for k in range(t.shape[0]):
                     acc = acc + sg[k] * force[a][t[k]]
                 f.append(acc)
             v = v + DT * jnp.stack(f, axis=1) * inv_m
@@ -142,11 +155,11 @@ def measure_floor(model, steps: int, reps: int = 3):
     rng = np.random.default_rng(0)
     u = jnp.asarray(1e-7 * rng.standard_normal((n, 3)))
     v = jnp.zeros((n, 3))
-    jax.block_until_ready(run(u, v, table, inv_m))
+    jax.block_until_ready(run(u, v, inv_m))
     best_w = best_c = np.inf
     for _ in range(reps):
         t0, c0 = time.perf_counter(), time.process_time()
-        jax.block_until_ready(run(u, v, table, inv_m))
+        jax.block_until_ready(run(u, v, inv_m))
         best_w = min(best_w, time.perf_counter() - t0)
         best_c = min(best_c, time.process_time() - c0)
     return {"engine": "floor", "spheres": n, "bonds": nb, "steps": steps,

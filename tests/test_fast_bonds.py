@@ -29,10 +29,8 @@ def test_fast_path_matches_general_law(driven):
     assert path is not None and not path.cap and not path.xi
     ref = dy.run_blocks(model, cmap, rec, 1, 40, 10, st)
     fast = dy.run_blocks(model, cmap, rec, 1, 40, 10, st, path)
-    table = cpm.host_sphere_table(model.bonds, model.n_spheres, path.degree)
-    fast_t = dy.run_blocks(model, cmap, rec, 1, 40, 10, st, path, table)
     assert np.asarray(ref[2]["damage"])[:, 1].max() > 0.0  # damage: the nonlinear branch is exercised
-    for out in (fast, fast_t):
+    for out in (fast,):
         for name, a in ref[2].items():
             a, b = np.asarray(a), np.asarray(out[2][name])
             assert np.abs(a - b).max() <= 1e-10 * np.abs(a).max() + 1e-300, name

@@ -347,10 +347,8 @@ class BondState:
 class PermanentBonds:
     """Per-chunk constants of the permanent-bond kernel.
 
-    sep0 (x, y, z) of [S] (m), l0 [S] (m), r_sum [S] (m), area [S] (m^2), i, j [S]; table [K, N] slot index
-    and sign [K, N] (+1 for the i side, -1 for the j side, 0 for padding) of the bonds of each
-    sphere, in the order `jax.ops.segment_sum` adds them, so that assembling by gathers reproduces
-    the scatter-add bit for bit. The static flags drop branches that are constant for the run.
+    sep0 (x, y, z) of [S] (m), l0 [S] (m), r_sum [S] (m), area [S] (m^2), i, j [S]. The static flags
+    drop branches that are constant for the run.
     """
 
     i: jax.Array
@@ -359,8 +357,6 @@ class PermanentBonds:
     l0: jax.Array
     r_sum: jax.Array
     area: jax.Array
-    table: jax.Array
-    sign: jax.Array
     cap: bool = static_field(default=True)
     xi: bool = static_field(default=True)
     prestress: bool = static_field(default=True)
@@ -371,12 +367,11 @@ class PermanentBonds:
 class BondFastPath:
     """Static description of a run's permanent bonds (hashable: a jit static argument).
 
-    degree: most bonds on one sphere; cap, xi, prestress: whether the compressive cap, the shear
-    contribution to the equivalent strain and the isotropic prestress can be nonzero; contacts:
-    whether any late-contact slot is real (all padding: the contact law is skipped).
+    cap, xi, prestress: whether the compressive cap, the shear contribution to the equivalent
+    strain and the isotropic prestress can be nonzero; contacts: whether any late-contact slot is
+    real (all padding: the contact law is skipped).
     """
 
-    degree: int
     cap: bool
     xi: bool
     prestress: bool
@@ -391,7 +386,7 @@ def _concrete(x):
 
 
 def bond_fast_path(material: CpmMaterial, opts: LawOptions, const: ContactConstants, slots: Slots,
-                   hist: SlotHistory, n_spheres: int) -> BondFastPath | None:
+                   hist: SlotHistory) -> BondFastPath | None:
     """Host side: the fast-path description when the bonds are permanent, else None.
 
     Permanent: dam_law 1 or never_damage (omega < 1), omega_threshold >= 1, and a history in
@@ -406,55 +401,15 @@ def bond_fast_path(material: CpmMaterial, opts: LawOptions, const: ContactConsta
     if not (active.all() and cohesive.all() and not w0.any()):
         return None
     soft, xi, pre = (_concrete(a) for a in (opts.eps_soft, const.xi, const.prestress))
-    idx = np.concatenate([np.asarray(slots.i), np.asarray(slots.j)])
-    degree = int(np.bincount(idx, minlength=n_spheres).max(initial=0))
-    return BondFastPath(degree=degree, cap=soft is None or bool(np.any(soft < 0)),
+    return BondFastPath(cap=soft is None or bool(np.any(soft < 0)),
                         xi=xi is None or bool(np.any(xi != 0)), prestress=pre is None or bool(np.any(pre != 0)))
 
 
-def sphere_table(slots: Slots, n_spheres: int, degree: int):
-    """[K, N] slot index and sign of every sphere's bonds (jit-safe; K = degree static).
-
-    Entries follow segment_sum's order over the concatenation (i sides, then j sides).
-    """
-    s = slots.i.shape[0]
-    idx = jnp.concatenate([slots.i, slots.j])
-    slot = jnp.concatenate([jnp.arange(s), jnp.arange(s)])
-    sign = jnp.concatenate([jnp.ones(s), -jnp.ones(s)])
-    order = jnp.argsort(idx, stable=True)
-    idx_s = idx[order]
-    first = jnp.searchsorted(idx_s, idx_s, side="left")
-    rank = jnp.arange(2 * s) - first
-    table = jnp.zeros((degree, n_spheres), jnp.int32).at[rank, idx_s].set(slot[order].astype(jnp.int32))
-    sgn = jnp.zeros((degree, n_spheres)).at[rank, idx_s].set(sign[order])
-    return table, sgn
-
-
-def host_sphere_table(slots: Slots, n_spheres: int, degree: int):
-    """`sphere_table` computed with numpy (host side), for large runs where a sort per chunk costs."""
-    i, j = np.asarray(slots.i), np.asarray(slots.j)
-    s = i.shape[0]
-    idx = np.concatenate([i, j])
-    slot = np.concatenate([np.arange(s), np.arange(s)])
-    sign = np.concatenate([np.ones(s), -np.ones(s)])
-    order = np.argsort(idx, kind="stable")
-    idx_s = idx[order]
-    rank = np.arange(2 * s) - np.searchsorted(idx_s, idx_s, side="left")
-    table = np.zeros((degree, n_spheres), np.int32)
-    sgn = np.zeros((degree, n_spheres))
-    table[rank, idx_s] = slot[order]
-    sgn[rank, idx_s] = sign[order]
-    return jnp.asarray(table), jnp.asarray(sgn)
-
-
-def permanent_bonds(slots: Slots, hist: SlotHistory, n_spheres: int, spec: BondFastPath,
-                    table=None) -> PermanentBonds:
-    """Kernel constants from bond slots and their permanent history; jit-safe. table: the result
-    of `sphere_table` / `host_sphere_table` if already made."""
-    table, sgn = sphere_table(slots, n_spheres, spec.degree) if table is None else table
+def permanent_bonds(slots: Slots, hist: SlotHistory, spec: BondFastPath) -> PermanentBonds:
+    """Kernel constants from bond slots and their permanent history; jit-safe."""
     return PermanentBonds(i=slots.i, j=slots.j, sep0=_split(slots.sep0), l0=hist.l0, r_sum=slots.r_sum,
-                          area=slots.area, table=table, sign=sgn, cap=spec.cap, xi=spec.xi,
-                          prestress=spec.prestress, contacts=spec.contacts)
+                          area=slots.area, cap=spec.cap, xi=spec.xi, prestress=spec.prestress,
+                          contacts=spec.contacts)
 
 
 def _split(a):
@@ -559,23 +514,6 @@ def permanent_bond_law(const: ContactConstants, opts: LawOptions, material: CpmM
     new = BondState(n_prev=n, eps_t=eps_t, eps_t_pl=eps_t_pl, kappa=kappa, eps_n_pl=eps_n_pl)
     out = BondOutputs(force=force, eps_n=eps_n, sigma_n=sigma_n, sigma_t=sigma_t, omega=omega)
     return out, new
-
-
-def assemble_bonds(pb: PermanentBonds, force):
-    """Sphere forces [N, 3] from bond forces on i ((x, y, z) of [S]): +F on i, -F on j, by gathers.
-
-    Summed in the table's order, starting from 0 as segment_sum does, so the result is bitwise the
-    scatter-add's.
-    """
-    acc = jnp.zeros(pb.table.shape[1:], force[0].dtype)
-    out = []
-    for c in range(3):
-        fc = force[c]
-        acc_c = acc
-        for k in range(pb.table.shape[0]):
-            acc_c = acc_c + pb.sign[k] * fc[pb.table[k]]
-        out.append(acc_c)
-    return jnp.stack(out, axis=1)
 
 
 def permanent_bond_energy(const: ContactConstants, pb: PermanentBonds, hist: BondState, out: BondOutputs):

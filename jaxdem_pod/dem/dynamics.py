@@ -147,10 +147,11 @@ def _slot_force(model, const, slots, hist, u3, v3, dt, step):
     return out, hist
 
 
-def _assemble(n, slots_list, outs):
-    """Sum slot forces onto spheres: +F on i, -F on j (cpm-law 4.14)."""
-    idx = jnp.concatenate([jnp.concatenate([s.i, s.j]) for s in slots_list])
-    val = jnp.concatenate([jnp.concatenate([o.force, -o.force]) for o in outs])
+def _assemble(n, parts):
+    """Sum contact forces onto spheres: +F on i, -F on j (cpm-law 4.14). parts: (i [S], j [S],
+    force on i [S, 3]) triples; one scatter-add over all of them."""
+    idx = jnp.concatenate([jnp.concatenate([i, j]) for i, j, _ in parts])
+    val = jnp.concatenate([jnp.concatenate([f, -f]) for _, _, f in parts])
     return jax.ops.segment_sum(val, idx, num_segments=n)
 
 
@@ -168,20 +169,24 @@ def internal_force(model: Model, u, v, dt, bonds, contacts: cpm.SlotHistory, ste
     if bond_kernel is None:
         out_b, bonds = _slot_force(model, const, model.bonds, bonds, u3, v3, dt, step)
         out_c, contacts = _slot_force(model, const, model.contacts, contacts, u3, v3, dt, step)
-        f = _assemble(n, (model.bonds, model.contacts), (out_b, out_c))
+        f = _assemble(n, ((model.bonds.i, model.bonds.j, out_b.force), (model.contacts.i, model.contacts.j,
+                                                                           out_c.force)))
         return f.reshape(-1), bonds, contacts, (out_b, out_c)
     pb = bond_kernel
-    w = tuple(u3[:, c][pb.j] - u3[:, c][pb.i] for c in range(3))
-    dv = tuple(v3[:, c][pb.j] - v3[:, c][pb.i] for c in range(3))
+    # One row gather of (u, v) per bond end: XLA:CPU gathers rows far faster than 12 scalar
+    # gathers, and the barrier keeps it from re-evaluating the prescribed motion inside them.
+    uv = jax.lax.optimization_barrier(jnp.concatenate([u3, v3], axis=1))
+    d = uv[pb.j] - uv[pb.i]
+    w, dv = tuple(d[:, c] for c in range(3)), tuple(d[:, 3 + c] for c in range(3))
     out_b, bonds = cpm.permanent_bond_law(const, model.law, model.material, pb, bonds, w, dv, dt / pb.l0)
-    f = cpm.assemble_bonds(pb, out_b.force)
+    parts = [(pb.i, pb.j, jnp.stack(out_b.force, axis=1))]
     if pb.contacts:
         out_c, contacts = _slot_force(model, const, model.contacts, contacts, u3, v3, dt, step)
-        f = f + _assemble(n, (model.contacts,), (out_c,))
+        parts.append((model.contacts.i, model.contacts.j, out_c.force))
     else:
         # Only inert padding slots (r_sum = 0): they can never become live, so the law is skipped.
         out_c = _inert_outputs(model.contacts)
-    return f.reshape(-1), bonds, contacts, (out_b, out_c)
+    return _assemble(n, parts).reshape(-1), bonds, contacts, (out_b, out_c)
 
 
 def _inert_outputs(slots: cpm.Slots) -> cpm.SlotOutputs:
@@ -251,19 +256,16 @@ def leapfrog_step(model: Model, cmap, recorder: Recorder, k: int, state: State, 
     return State(q=q, qdot=qdot, bonds=bonds, contacts=contacts, n=state.n + k), rec
 
 
-def _run_blocks(model, cmap, recorder, k, n_blocks, block, state, bond_path: cpm.BondFastPath | None = None,
-                table=None):
+def _run_blocks(model, cmap, recorder, k, n_blocks, block, state, bond_path: cpm.BondFastPath | None = None):
     """n_blocks x block steps; the displacement field is recorded at the start of every block.
 
-    bond_path (static; from `cpm.bond_fast_path`, host side) turns on the permanent-bond fast path:
+    bond_path (static; from `bond_fast_path`, host side) turns on the permanent-bond fast path:
     the bond history is carried as a `cpm.BondState` inside the scan and converted back at the end.
-    table: the (slot, sign) per-sphere bond table of `cpm.sphere_table`, made on the host once per
-    run (made here, by a sort in every call, when absent).
     """
     hist0 = state.bonds
     kernel = None
     if bond_path is not None:
-        kernel = cpm.permanent_bonds(model.bonds, hist0, model.n_spheres, bond_path, table)
+        kernel = cpm.permanent_bonds(model.bonds, hist0, bond_path)
         state = dataclasses.replace(state, bonds=cpm.to_bond_state(hist0))
     step = functools.partial(leapfrog_step, model, cmap, recorder, k, bond_kernel=kernel)
 
@@ -299,8 +301,7 @@ run_blocks = jax.jit(_run_blocks, static_argnames=("k", "n_blocks", "block", "bo
 
 def bond_fast_path(model: Model, state: State) -> cpm.BondFastPath | None:
     """Host side: the permanent-bond fast path for this model and state, or None (general law)."""
-    path = cpm.bond_fast_path(model.material, model.law, contact_constants(model), model.bonds, state.bonds,
-                              model.n_spheres)
+    path = cpm.bond_fast_path(model.material, model.law, contact_constants(model), model.bonds, state.bonds)
     return None if path is None else contacts_fast_path(model, path)
 
 
@@ -428,8 +429,11 @@ def chunk_schedule(n_steps: int, field_stride: int, chunk: int):
 def simulate(model: Model, cmap, state: State, n_steps: int, recorder: Recorder, *, k: int = 1,
              chunk: int = 200, ke_limit: float | None = None,
              on_chunk: Callable[[ChunkInfo], None] | None = None,
-             contact_manager=None) -> tuple[State, Recording, dict]:
+             contact_manager=None, permanent_bonds: bool = True) -> tuple[State, Recording, dict]:
     """Run n_steps steps of size k * model.dt from `state`, in chunks of about `chunk` steps.
+
+    The bonds take the permanent-bond fast path (`bond_fast_path`, the same law to round-off)
+    whenever the model and the starting state allow it, unless permanent_bonds is False.
 
     Between chunks (never inside the scan): non-finite values or kinetic energy above ke_limit (J)
     stop the run with SimulationBlowUp carrying the partial recording; `contact_manager` (see
@@ -441,13 +445,17 @@ def simulate(model: Model, cmap, state: State, n_steps: int, recorder: Recorder,
     done = 0
     wall = comp = 0.0
     compiled: dict = {}
+    # Checked once: the fast path leaves active, cohesive and w0 untouched, so bonds that are
+    # permanent at the start stay so; only the contact flag follows the rebuilt candidates.
+    path = bond_fast_path(model, state) if permanent_bonds else None
     for n_blocks, block in chunk_schedule(n_steps, recorder.field_stride, chunk):
         if contact_manager is not None:
             model, state = contact_manager.before_chunk(model, cmap, state)
-        key = (n_blocks, block, jax.tree.structure(model), tuple(np.shape(l) for l in jax.tree.leaves(model)))
+            path = None if path is None else contacts_fast_path(model, path)
+        key = (n_blocks, block, path, jax.tree.structure(model), tuple(np.shape(l) for l in jax.tree.leaves(model)))
         if key not in compiled:
             t0 = _time.perf_counter()
-            compiled[key] = run_blocks.lower(model, cmap, recorder, k, n_blocks, block, state).compile()
+            compiled[key] = run_blocks.lower(model, cmap, recorder, k, n_blocks, block, state, path).compile()
             comp += _time.perf_counter() - t0
         t0 = _time.perf_counter()
         n_first = int(state.n)
