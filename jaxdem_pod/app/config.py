@@ -213,7 +213,7 @@ class AdaptiveConfig:
     modes: int = 20
     fixed_modes: tuple[int, ...] = (10, 20, 50)
     fixed_snapshot_steps: int = 1000
-    indicator_tolerance: float = 1e-2
+    indicator_tolerance: float = 2e-2
     indicator: bool = True
     lifting: bool = True
     max_step_multiple: int = 1
@@ -586,7 +586,7 @@ _FIELDS: dict[str, tuple[_F, ...]] = {
         _f("modes", integer(1), "-", "modes of the updated bases"),
         _f("fixed_modes", int_list(1), "-", "modes of the runs without updates"),
         _f("fixed_snapshot_steps", integer(2), "steps", "the runs without updates take their basis from the first this many steps"),
-        _f("indicator_tolerance", number(0), "-", "tolerance of the mode-update error indicator"),
+        _f("indicator_tolerance", number(0), "-", "tolerance of the mode-update error indicator (growth of the mean bond damage since the basis was built)"),
         _f("indicator", boolean(), "-", "also run indicator-driven updates"),
         _f("lifting", boolean(), "-", "add the static lifting of the end motion to every updated basis (beyond the paper; false = the paper's bases)"),
         _f("max_step_multiple", integer(1), "-", "reduced stretches take up to this many base steps at a time, within 0.9 x each basis' stable step (1 = the paper's base dt)"),
