@@ -1,7 +1,7 @@
 """Full-order step cost: ns per bond-step, steps/s, compile time and peak memory, for the beam and for
-boxes of generated spheres, with the permanent-bond fast path ("fast", what `simulate` uses when
-the bonds cannot break) and the general law on every slot ("general", what `simulate` uses
-otherwise), and a bare linear-spring kernel
+boxes of generated spheres, with the permanent-bond law ("fast", what `build_model` picks when the
+bonds cannot break) and the general law on every slot ("general", what it picks otherwise), and a
+bare linear-spring kernel
 with the same data layout ("floor").
 
     .venv/bin/python benchmarks/full_order.py [--sizes beam,20000,200000] [--engine fast,general]
@@ -51,9 +51,9 @@ def fcc_box(n_target: int, radius: float = RADIUS, fraction: float = 0.6, jitter
 
 
 def random_box(n_target: int, radius: float = RADIUS, seed: int = 0):
-    from jaxdem_pod.dem import packing
+    from jaxdem_pod.dem import packing, regions
     side = (n_target * 4.0 / 3.0 * np.pi * radius ** 3 / 0.6 / 2.0) ** (1.0 / 3.0)
-    arr = packing.random_dense_packing(packing.Box((0, 0, 0), (side, 2 * side, side)), radius, seed)
+    arr = packing.random_dense_packing(regions.Box((0, 0, 0), (side, 2 * side, side)), radius, seed)
     return arr[:, :3] - arr[:, :3].mean(axis=0), arr[:, 3]
 
 
@@ -74,17 +74,13 @@ def _device_bytes() -> int:
     return int(sum(a.nbytes for a in jax.live_arrays()))
 
 
-def measure(model, probe, driven, engine: str, steps: int, energy: bool = False, reps: int = 3):
-    """Compile and time one chunk of `steps` steps (blocks of 10) of run_blocks."""
-    cmap = dy.full_map(model)
+def timed_chunk(model, cmap, rec, steps: int, reps: int = 3):
+    """(best wall s, best cpu s, compile s, device bytes) of one compiled chunk of `steps` steps
+    (blocks of 10) of dynamics.run_chunk from rest."""
     state = dy.initial_state(model, cmap)
-    rec = dy.make_recorder(model.n_spheres, [probe], [driven], field_stride=10, energy=energy)
-    path = dy.bond_fast_path(model, state) if engine == "fast" else None
-    if engine == "fast" and path is None:
-        raise RuntimeError("fast path not applicable to this model")
     block = 10 if steps % 10 == 0 else 1
     t0 = time.perf_counter()
-    fn = dy.run_blocks.lower(model, cmap, rec, 1, steps // block, block, state, path).compile()
+    fn = dy.run_chunk_jit.lower(model, cmap, rec, 1, steps // block, block, state).compile()
     compile_s = time.perf_counter() - t0
     out = fn(model, cmap, rec, state)
     jax.block_until_ready(out)
@@ -98,6 +94,18 @@ def measure(model, probe, driven, engine: str, steps: int, energy: bool = False,
         best_w = min(best_w, time.perf_counter() - t0)
         best_c = min(best_c, time.process_time() - c0)
         del out
+    return best_w, best_c, compile_s, dev_peak
+
+
+def measure(model, probe, driven, engine: str, steps: int, energy: bool = False, reps: int = 3):
+    """Compile and time one chunk of `steps` steps (blocks of 10) of run_chunk."""
+    if engine == "fast" and not model.bond_law.permanent:
+        raise RuntimeError("the permanent-bond law does not apply to this model")
+    if engine == "general":
+        model = md.with_general_law(model)
+    cmap = dy.full_map(model)
+    rec = dy.make_recorder(model.n_spheres, [probe], [driven], field_stride=10, energy=energy)
+    best_w, best_c, compile_s, dev_peak = timed_chunk(model, cmap, rec, steps, reps)
     nb = model.bonds.size
     return {
         "engine": engine, "spheres": model.n_spheres, "bonds": nb, "steps": steps,

@@ -19,7 +19,8 @@ import jax
 import numpy as np
 from scipy.spatial import cKDTree
 
-from jaxdem_pod.dem.packing import Box, Cylinder, depth, packing_fraction, random_dense_packing
+from jaxdem_pod.dem.packing import random_dense_packing
+from jaxdem_pod.dem.regions import Box, Cylinder, depth, packing_fraction
 
 RADIUS = 3.5e-3  # m, the packaged beam's spheres
 

@@ -138,6 +138,8 @@ def test_static_lifting_is_in_equilibrium(pulled_block, lifting):
 
 
 def test_cyclic_run_with_lifting_is_continuous_and_holds_the_mode(pulled_block, lifting):
+    """Every reduced stretch runs in a basis that contains the lifting psi (which the POD modes of
+    its snapshots alone do not span) and the switch velocity, orthonormal; switches are continuous."""
     model, recorder, _ = pulled_block
     _, psi = lifting
     full = dy.full_map(model)
@@ -145,11 +147,25 @@ def test_cyclic_run_with_lifting_is_continuous_and_holds_the_mode(pulled_block, 
                         n_modes=8, lifting=psi[:, None])
     for s in out.switches:
         assert s.ke_jump < TOL and s.u_jump < TOL, s
-    phi = ad.switch_basis(model, out.bases[-1].modes, np.zeros_like(psi), psi[:, None])
-    assert phi.shape[1] == out.bases[-1].modes.shape[1] + 1
-    np.testing.assert_allclose(phi.T @ phi, np.eye(phi.shape[1]), atol=1e-12)
-    residual = psi - phi @ (phi.T @ psi)
-    assert np.linalg.norm(residual) < 1e-10 * np.linalg.norm(psi)
+    assert len(out.reduced_bases) == len(out.bases) == 3
+    for pod_basis, phi in zip(out.bases, out.reduced_bases):
+        assert phi.shape[1] == pod_basis.n_modes + 2  # the lifting and the switch velocity
+        np.testing.assert_allclose(phi.T @ phi, np.eye(phi.shape[1]), atol=1e-12)
+        assert np.linalg.norm(psi - phi @ (phi.T @ psi)) < 1e-10 * np.linalg.norm(psi)
+        pod_only = pod_basis.modes
+        assert np.linalg.norm(psi - pod_only @ (pod_only.T @ psi)) > 1e-3 * np.linalg.norm(psi)
+
+
+def test_adaptive_records_one_damage_frame_per_field_frame(pulled_block):
+    """The snapshot stretches record fields every step; what an adaptive run keeps (fields and the
+    per-sphere damage alike) is on the output stride only."""
+    model, recorder, _ = pulled_block
+    rec = dy.Recorder(probe_dofs=recorder.probe_dofs, groups=recorder.groups, field_stride=recorder.field_stride,
+                      energy=recorder.energy, sphere_damage=True)
+    full = dy.full_map(model)
+    out = ad.run_cyclic(model, dy.initial_state(model, full), 200, rec, cycle_steps=100, n_snapshots=30, n_modes=4)
+    assert out.recording.field_steps.tolist() == list(range(0, 200, rec.field_stride))
+    assert out.recording.sphere_damage.shape == (out.recording.fields.shape[0], model.n_spheres)
 
 
 def test_uniaxial_smoke(tmp_path):

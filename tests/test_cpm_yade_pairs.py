@@ -15,6 +15,7 @@ import pytest
 
 import jaxdem_pod  # noqa: F401  (float64)
 from jaxdem_pod.dem import cpm
+from jaxdem_pod.dem import slots as sl
 
 FIXTURES = Path(__file__).parent / "fixtures" / "yade_pairs"
 SCENARIOS = json.loads(gzip.open(FIXTURES / "scenarios.json.gz").read())
@@ -53,19 +54,20 @@ def replay(name):
         pos[k] = x
         x = x + vel[k] * dt
     pos -= np.array([d0, 0.0, 0.0])
-    slots = cpm.make_slots(np.array([[0, 0, 0], [d0, 0, 0]]), np.array([r1, r2]), [0], [1])
+    slots = sl.make_slots(np.array([[0, 0, 0], [d0, 0, 0]]), np.array([r1, r2]), [0], [1])
     factors = np.full(n, 1.5)
     if sc["reset"]:
         factors[1:] = 1.0
 
     def step(hist, xs):
         w, dv, f, k = xs
-        out, hist = cpm.cpm_law(const, opts, m1, slots, hist, w[None], dv[None], dt, f, k)
-        return hist, (out.force[0], out.eps_n[0], out.sigma_n[0], out.sigma_t[0], out.omega[0],
-                      out.active[0], hist.kappa[0], hist.eps_t[0], hist.eps_t_pl[0], hist.l0[0], hist.cohesive[0])
+        out, hist = cpm.CpmLaw()(const, opts, m1, slots, hist, sl.split3(w[None]), sl.split3(dv[None]), dt, k, f)
+        first = lambda v: sl.stack3(v)[0]  # noqa: E731
+        return hist, (first(out.force), out.eps_n[0], out.sigma_n[0], first(out.sigma_t), out.omega[0],
+                      out.active[0], hist.kappa[0], first(hist.eps_t), first(hist.eps_t_pl), hist.l0[0], hist.cohesive[0])
 
     xs = (jnp.asarray(pos), jnp.asarray(vel), jnp.asarray(factors), jnp.arange(n))
-    _, outs = jax.lax.scan(step, cpm.empty_history(slots), xs)
+    _, outs = jax.lax.scan(step, sl.empty_history(slots), xs)
     keys = ("F1", "epsN", "sigmaN", "sigmaT", "omega", "real", "kappaD", "epsT", "epsTPl", "L0", "coh")
     return dict(zip(keys, (np.asarray(o) for o in outs)))
 

@@ -21,6 +21,7 @@ import pytest
 
 import jaxdem_pod  # noqa: F401  (float64)
 from jaxdem_pod.dem import cpm, dynamics as dy, loads as ld, model as md, specimen as sp
+from jaxdem_pod.dem import slots as sl
 from jaxdem_pod.pytree import replace
 
 from conftest import BEAM_DT, sub_block
@@ -77,10 +78,10 @@ def _shadow_energy_scan(model, cmap, state, n_steps):
         u = cmap.displacement(s.q)
         _, bh, _, (ob, _) = dy.internal_force(model, u, cmap.velocity(s.qdot), model.dt, s.bonds, s.contacts, s.n)
         u3 = u.reshape(-1, 3)
-        sep = bonds.sep0 + u3[bonds.j] - u3[bonds.i]
+        sep = sl.stack3(bonds.sep0) + u3[bonds.j] - u3[bonds.i]
         alpha = bonds.r_sum / jnp.linalg.norm(sep, axis=1)
         e = ob.eps_n - bh.eps_n_pl
-        u_b = bonds.area * bh.l0 * (0.5 * ob.sigma_n * e + 0.5 * jnp.sum(ob.sigma_t ** 2, axis=1) / (const.shear * alpha))
+        u_b = bonds.area * bh.l0 * (0.5 * ob.sigma_n * e + 0.5 * jnp.sum(sl.stack3(ob.sigma_t) ** 2, axis=1) / (const.shear * alpha))
         s2, r = dy.leapfrog_step(model, cmap, rec, 1, s)
         k_sh = 0.5 * jnp.sum(jnp.where(cmap.free, mass * s.qdot * s2.qdot, 0.0))
         return s2, (k_sh + jnp.sum(jnp.where(ob.active, u_b, 0.0)), r["kinetic_energy"] + r["bond_energy"], r["damage"])
@@ -122,7 +123,7 @@ def test_newton_third_law_pairwise(block, driven_block, rng):
     n = block.n_spheres
     model, _, _ = driven_block
     b = model.bonds
-    swapped = replace(model, bonds=cpm.make_slots(block.positions, block.radii, np.asarray(b.j), np.asarray(b.i)))
+    swapped = replace(model, bonds=sl.make_slots(block.positions, block.radii, np.asarray(b.j), np.asarray(b.i)))
     cmap = dy.full_map(model)
     q0 = 1e-7 * rng.standard_normal(3 * n)
     # Along the engine's trajectory, both bond sets are evaluated with the same (u, v) and each
@@ -227,18 +228,18 @@ def test_bond_energy_equals_work_on_distant_bond(material):
     must equal the work done on it. With alpha = 1/1.3 the engine reports alpha times the work."""
     r = 3.5e-3
     d0 = 1.3 * 2 * r
-    slots = cpm.make_slots(np.array([[0, 0, 0], [d0, 0, 0]]), np.array([r, r]), [0], [1])
+    slots = sl.make_slots(np.array([[0, 0, 0], [d0, 0, 0]]), np.array([r, r]), [0], [1])
     const = cpm.mix_materials(material)
-    hist = cpm.bond_history(slots)
+    hist = sl.bond_history(slots)
     dt, du, steps = 1e-6, 1e-9, 50  # tangential increment per step (m): the shear strain stays elastic
 
     def body(carry, w_new):
         hist, w, force, work = carry
-        out, hist = cpm.cpm_law(const, cpm.LawOptions(), material, slots, hist, w_new[None],
-                                jnp.asarray([[0.0, du / dt, 0.0]]), dt, 1.0, 100)
-        f_new = -out.force[0]  # force on sphere 2
+        out, hist = cpm.CpmLaw()(const, cpm.LawOptions(), material, slots, hist, sl.split3(w_new[None]),
+                                 sl.split3(jnp.asarray([[0.0, du / dt, 0.0]])), dt, 100)
+        f_new = -sl.stack3(out.force)[0]  # force on sphere 2
         work = work - 0.5 * (force + f_new) @ (w_new - w)  # work done against it (exact for a linear spring)
-        return (hist, w_new, f_new, work), cpm.slot_elastic_energy(const, slots, hist, out)[0]
+        return (hist, w_new, f_new, work), cpm.elastic_energy(const, slots, hist, out)[0]
 
     path = jnp.outer(jnp.arange(1, steps + 1), jnp.array([0.0, du, 0.0]))
     (_, _, _, work), energy = jax.jit(lambda h: jax.lax.scan(body, (h, jnp.zeros(3), jnp.zeros(3), 0.0), path))(hist)

@@ -15,6 +15,7 @@ from jax_md import space
 
 import jaxdem_pod  # noqa: F401  (float64)
 from jaxdem_pod.dem import cpm
+from jaxdem_pod.dem import slots as sl
 
 N_PAIRS = 3 * 16385  # well past the 16385-pair threshold
 
@@ -45,11 +46,11 @@ def _reference(x, i, j, u):
 def test_engine_gather_norm_path(pairs, n_pairs):
     x, i, j, u = pairs
     i, j = i[:n_pairs], j[:n_pairs]
-    slots = cpm.make_slots(x, np.full(x.shape[0], 1e-3), i, j)
+    slots = sl.make_slots(x, np.full(x.shape[0], 1e-3), i, j)
 
     @jax.jit
     def dist(u):
-        sep = slots.sep0 + u[slots.j] - u[slots.i]
+        sep = sl.stack3(slots.sep0) + u[slots.j] - u[slots.i]
         return jnp.sqrt(jnp.sum(sep * sep, axis=1)), jnp.linalg.norm(sep, axis=1)
 
     d1, d2 = (np.asarray(d) for d in dist(jnp.asarray(u)))

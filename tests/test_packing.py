@@ -3,7 +3,8 @@ import numpy as np
 import pytest
 from scipy.spatial import cKDTree
 
-from jaxdem_pod.dem.packing import Box, Cylinder, depth, packing_fraction, random_dense_packing, write_packing_csv
+from jaxdem_pod.dem.packing import random_dense_packing
+from jaxdem_pod.dem.regions import Box, Cylinder, depth, packing_fraction, write_packing_csv
 
 R = 3.5e-3
 BEAM = Cylinder(axis="y", center=(0.0, 0.0, 0.0), radius=0.02241, length=0.4)

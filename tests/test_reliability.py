@@ -103,10 +103,14 @@ def test_blow_up_stops_with_step_and_keeps_partial_file(tmp_path):
 
 
 def test_ke_limit_catches_runaway_energy():
-    rec = {"kinetic_energy": np.array([1.0, 2.0, 1e9]), "probe_displacement": np.zeros((3, 1, 3))}
-    assert dy._first_bad_step(rec, np.array([10, 11, 12]), ke_limit=1e6) == 12
-    rec["probe_displacement"][1, 0, 0] = np.nan
-    assert dy._first_bad_step(rec, np.array([10, 11, 12]), ke_limit=None) == 11
+    z = np.zeros((3, 1, 3))
+    rec = dy.Recording(steps=np.array([10, 11, 12]), time=np.zeros(3), probe_displacement=z.copy(), probe_velocity=z,
+                       probe_acceleration=z, kinetic_energy=np.array([1.0, 2.0, 1e9]), group_force=z,
+                       damage=np.zeros((3, 3)), bond_energy=None, fields=np.zeros((1, 3)), field_steps=np.array([10]))
+    assert rec.first_bad_step(ke_limit=1e6) == 12
+    assert rec.first_bad_step(ke_limit=None) is None
+    rec.probe_displacement[1, 0, 0] = np.nan
+    assert rec.first_bad_step(ke_limit=None) == 11
 
 
 def test_results_reader_sees_incomplete_marker(tmp_path):

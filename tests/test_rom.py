@@ -82,3 +82,40 @@ def test_reduced_run_prescribed_dofs_exact_and_energy_bounded(setting):
     total = rv.kinetic_energy + rv.bond_energy
     first, last = total[:1000].mean(), total[-1000:].mean()
     assert abs(last - first) / first < 5e-3
+
+
+def test_linearisation_sees_the_prescribed_velocity_the_step_sees(setting):
+    """Phi^T K Phi (rom.reduced_stiffness) is linearised at the velocities the integrator's force
+    sees: (u_p(t_n+1) - u_p(t_n)) / dt on prescribed DOFs (YADE's kinematic convention,
+    dy.prescribed_motion). A fast sine makes the backward difference differ measurably."""
+    import jax
+    import jax.numpy as jnp
+
+    block, material, fixed, driven, _, _, basis = setting
+    loads = ld.LoadBuilder(block.n_spheres).fix(fixed).sine(driven, (0, 0.6, 0.8), 2e-6, 1.0 / (16 * BEAM_DT)).build()
+    model, _ = md.build_model(block, material, loads, BEAM_DT)
+    rmap = rom.reduced_map(model, np.where(np.asarray(model.free)[:, None], basis.modes, 0.0))
+    state = dy.initial_state(model, rmap, n0=5)
+    phi = np.asarray(rmap.basis)
+    free = model.free
+    t, dt = 5 * BEAM_DT, BEAM_DT
+    lp = model.loads.displacement
+    up = lp(t)
+
+    def k_reduced(vp):
+        u = jnp.where(free, 0.0, up)
+        v = jnp.where(free, 0.0, vp)
+
+        def force(delta):
+            delta = jnp.where(free, delta, 0.0)
+            return dy.internal_force(model, u + delta, v + delta / dt, dt, state.bonds, state.contacts, state.n)[0]
+        kphi = jax.vmap(lambda c: -jnp.where(free, jax.jvp(force, (jnp.zeros_like(u),), (c,))[1], 0.0),
+                        in_axes=1, out_axes=1)(jnp.asarray(phi))
+        kr = phi.T @ np.asarray(kphi)
+        return 0.5 * (kr + kr.T)
+
+    forward, backward = k_reduced((lp(t + dt) - up) / dt), k_reduced((up - lp(t - dt)) / dt)
+    scale = np.abs(forward).max()
+    assert np.abs(forward - backward).max() > 1e-9 * scale  # the two conventions are distinguishable here
+    np.testing.assert_allclose(np.asarray(rom.reduced_stiffness(model, rmap, state)), forward, rtol=0,
+                               atol=1e-12 * scale)

@@ -15,6 +15,7 @@ import pytest
 
 import jaxdem_pod  # noqa: F401  (float64)
 from jaxdem_pod.dem import cpm, dynamics as dy, loads as ld, model as md, specimen as sp
+from jaxdem_pod.dem import slots as sl
 
 FIX = Path(__file__).parent / "fixtures" / "uniax927"
 N_STEPS = 3200  # YADE's peak is at step 2970
@@ -79,7 +80,7 @@ def test_setup_matches_yade(yade, run):
     assert run["rate"] == 0.05
     bonds = run["model"].bonds
     assert bonds.size == curves["nBonds"] == 5042
-    l0 = np.linalg.norm(np.asarray(bonds.sep0), axis=1)
+    l0 = np.linalg.norm(np.asarray(sl.stack3(bonds.sep0)), axis=1)
     assert np.mean(l0 / np.asarray(bonds.r_sum)) == pytest.approx(curves["meanRefLenOverSumR"], rel=1e-12)
     # No late contacts form in tension (YADE: 5042 real interactions, all cohesive, at the end).
     assert run["r"].damage[:, 2].max() == 0

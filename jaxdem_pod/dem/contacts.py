@@ -12,11 +12,13 @@ from __future__ import annotations
 
 import dataclasses
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 from jax_md import partition, space
 
 from . import cpm
+from . import slots as sl
 from .specimen import Specimen
 
 
@@ -53,11 +55,11 @@ def bond_pairs(specimen: Specimen, int_radius: float) -> np.ndarray:
     return pairs[d <= int_radius * (r[pairs[:, 0]] + r[pairs[:, 1]])]
 
 
-def bond_slots(specimen: Specimen, int_radius: float) -> cpm.Slots:
+def bond_slots(specimen: Specimen, int_radius: float) -> sl.Slots:
     pairs = bond_pairs(specimen, int_radius)
     if pairs.shape[0] == 0:
         raise ValueError("specimen: no bonds were formed; are the spheres too far apart for int_radius?")
-    return cpm.make_slots(specimen.positions, specimen.radii, pairs[:, 0], pairs[:, 1])
+    return sl.make_slots(specimen.positions, specimen.radii, pairs[:, 0], pairs[:, 1])
 
 
 @dataclasses.dataclass(frozen=True)
@@ -100,19 +102,19 @@ def find_candidates(specimen: Specimen, u, bonded: np.ndarray, skin: float,
     return ContactCandidates(pairs=pairs, capacity=int(capacity), skin=float(skin), u_at_build=u.copy())
 
 
-def candidate_slots(specimen: Specimen, cand: ContactCandidates) -> cpm.Slots:
-    slots = cpm.make_slots(specimen.positions, specimen.radii, cand.pairs[:, 0], cand.pairs[:, 1])
-    return cpm.pad_slots(slots, cand.capacity)
+def candidate_slots(specimen: Specimen, cand: ContactCandidates) -> sl.Slots:
+    slots = sl.make_slots(specimen.positions, specimen.radii, cand.pairs[:, 0], cand.pairs[:, 1])
+    return sl.pad_slots(slots, cand.capacity)
 
 
-def carry_history(old: ContactCandidates, old_hist: cpm.SlotHistory, new: ContactCandidates,
-                  new_slots: cpm.Slots) -> cpm.SlotHistory:
+def carry_history(old: ContactCandidates, old_hist: sl.SlotHistory, new: ContactCandidates,
+                  new_slots: sl.Slots) -> sl.SlotHistory:
     """History on the new slots: live contacts keep theirs (matched by pair), the rest start empty.
 
     A live contact whose pair left the candidate set would be a contact whose spheres moved apart
     by more than the skin within one chunk; that is reported instead of silently dropped.
     """
-    hist = cpm.empty_history(new_slots)
+    hist = sl.empty_history(new_slots)
     active = np.asarray(old_hist.active)[: old.pairs.shape[0]]
     if not active.any():
         return hist
@@ -125,7 +127,4 @@ def carry_history(old: ContactCandidates, old_hist: cpm.SlotHistory, new: Contac
     if missing:
         raise RuntimeError(f"{len(missing)} live contacts left the candidate list; increase the skin")
     dst = np.array([pos[k] for k in key_old])
-    return cpm.SlotHistory(**{
-        f.name: getattr(hist, f.name).at[dst].set(getattr(old_hist, f.name)[src])
-        for f in dataclasses.fields(cpm.SlotHistory)
-    })
+    return jax.tree.map(lambda new, old: new.at[dst].set(old[src]), hist, old_hist)

@@ -1,10 +1,9 @@
 """YADE's concrete particle model (CPM), the reduced ("public") law of YADE 2023.02a, translations only.
 
-Every contact, bonded or not, lives in a fixed-capacity array of *slots*. A slot has a fixed pair
-of spheres (i, j), constants, and a history; it is `active` while YADE would hold a live
-interaction for that pair. Bonds are the slots active and cohesive at step 0; late contacts are
-slots made from neighbour-list candidates, inactive until the spheres touch. One law, `cpm_law`,
-serves both, so removal and re-creation (non-cohesive contacts, damLaw 0) follow one code path.
+One law, `CpmLaw`, serves every slot (`dem.slots`), bonded or not, so removal and re-creation
+(non-cohesive contacts, damLaw 0) follow one code path; its `permanent` variant is the same
+arithmetic without the creation and removal masks, for bonds that can never break (chosen once on
+the host by `select_law`).
 
 Notation (cpm-law.md): epsN normal strain, epsT shear strain vector, kappa the damage history,
 omega the damage, sigmaN / sigmaT the normal / shear stress (Pa), A the cross-section (m^2).
@@ -24,6 +23,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ..pytree import pytree_dataclass, static_field
+from . import slots as sl
 
 
 @pytree_dataclass
@@ -94,107 +94,6 @@ def mix_materials(m1: CpmMaterial, m2: CpmMaterial | None = None) -> ContactCons
     )
 
 
-@pytree_dataclass
-class Slots:
-    """Topology of a set of contact slots (fixed for a run).
-
-    i, j: sphere indices [S] (i < j); sep0: x0_j - x0_i [S, 3] (m), the separation in the reference
-    configuration; r_sum: r_i + r_j [S] (m); area: pi min(r_i, r_j)^2 [S] (m^2). Padding slots have
-    r_sum = 0 so they can never become active.
-    """
-
-    i: jax.Array
-    j: jax.Array
-    sep0: jax.Array
-    r_sum: jax.Array
-    area: jax.Array
-
-    @property
-    def size(self) -> int:
-        return int(self.i.shape[0])
-
-
-@pytree_dataclass
-class SlotHistory:
-    """State a slot carries between steps (cpm-law section 5).
-
-    active, cohesive: bool [S]; l0: distance at creation [S] (m); w0: change of separation at
-    creation relative to sep0 [S, 3] (m); n_prev: previous unit normal [S, 3]; eps_t, eps_t_pl:
-    total and plastic shear strain [S, 3]; kappa: damage history [S]; eps_n_pl: plastic normal
-    strain of the compressive cap [S].
-    """
-
-    active: jax.Array
-    cohesive: jax.Array
-    l0: jax.Array
-    w0: jax.Array
-    n_prev: jax.Array
-    eps_t: jax.Array
-    eps_t_pl: jax.Array
-    kappa: jax.Array
-    eps_n_pl: jax.Array
-
-
-@pytree_dataclass
-class SlotOutputs:
-    """What one law evaluation reports per slot (cpm-law 4, 'stored outputs')."""
-
-    force: jax.Array  # force on sphere i, N [S, 3]
-    eps_n: jax.Array
-    sigma_n: jax.Array
-    sigma_t: jax.Array  # [S, 3]
-    omega: jax.Array
-    active: jax.Array
-    removed: jax.Array
-    created: jax.Array
-
-
-def make_slots(positions, radii, i, j) -> Slots:
-    """Slots for pairs (i, j) of a reference configuration (numpy, host side)."""
-    positions = np.asarray(positions, np.float64)
-    radii = np.asarray(radii, np.float64)
-    i = np.asarray(i, np.int32)
-    j = np.asarray(j, np.int32)
-    return Slots(
-        i=jnp.asarray(i),
-        j=jnp.asarray(j),
-        sep0=jnp.asarray(positions[j] - positions[i]),
-        r_sum=jnp.asarray(radii[i] + radii[j]),
-        area=jnp.asarray(np.pi * np.minimum(radii[i], radii[j]) ** 2),
-    )
-
-
-def pad_slots(slots: Slots, capacity: int) -> Slots:
-    """Pad to `capacity` with inert slots (r_sum 0, far apart so no NaN enters any branch)."""
-    n = slots.size
-    if capacity < n:
-        raise ValueError(f"capacity {capacity} < number of slots {n}")
-    k = capacity - n
-    pad = lambda a, v: jnp.concatenate([a, jnp.full((k,) + a.shape[1:], v, a.dtype)])  # noqa: E731
-    sep = jnp.concatenate([slots.sep0, jnp.tile(jnp.array([[1.0, 0.0, 0.0]]), (k, 1))])
-    return Slots(i=pad(slots.i, 0), j=pad(slots.j, 0), sep0=sep, r_sum=pad(slots.r_sum, 0.0),
-                 area=pad(slots.area, 0.0))
-
-
-def bond_history(slots: Slots) -> SlotHistory:
-    """History of bonds made at step 0 from the reference configuration: active, cohesive, L0 = |sep0|."""
-    s = slots.size
-    l0 = jnp.linalg.norm(slots.sep0, axis=1)
-    return SlotHistory(
-        active=jnp.ones(s, bool), cohesive=jnp.ones(s, bool), l0=l0, w0=jnp.zeros((s, 3)),
-        n_prev=slots.sep0 / l0[:, None], eps_t=jnp.zeros((s, 3)), eps_t_pl=jnp.zeros((s, 3)),
-        kappa=jnp.zeros(s), eps_n_pl=jnp.zeros(s),
-    )
-
-
-def empty_history(slots: Slots) -> SlotHistory:
-    """History of slots that hold no live contact yet."""
-    s = slots.size
-    z3 = jnp.zeros((s, 3))
-    return SlotHistory(active=jnp.zeros(s, bool), cohesive=jnp.zeros(s, bool), l0=jnp.ones(s), w0=z3,
-                       n_prev=z3, eps_t=z3, eps_t_pl=z3, kappa=jnp.zeros(s), eps_n_pl=jnp.zeros(s))
-
-
 def damage(kappa, const: ContactConstants, dam_law: int, never_damage: bool):
     """Damage omega = g(kappa) (cpm-law 2.2): exponential (dam_law 1) or linear (dam_law 0) softening."""
     if never_damage:
@@ -211,171 +110,113 @@ def damage(kappa, const: ContactConstants, dam_law: int, never_damage: bool):
     return jnp.where(kappa < eps0, 0.0, g)
 
 
-def _dot(a, b):
-    return jnp.sum(a * b, axis=-1)
-
-
-def _safe_norm(a):
-    n2 = _dot(a, a)
-    pos = n2 > 0
-    return jnp.where(pos, jnp.sqrt(jnp.where(pos, n2, 1.0)), 0.0)
-
-
-def cpm_law(const: ContactConstants, opts: LawOptions, material: CpmMaterial, slots: Slots,
-            hist: SlotHistory, w, dv, dt, detection_factor, step) -> tuple[SlotOutputs, SlotHistory]:
-    """One step of YADE's Ig2 + Ip2 + Law2 for every slot (cpm-law sections 3, 4, 6).
-
-    w: u_j - u_i, change of the separation since the reference configuration [S, 3] (m);
-    dv: v_j - v_i at the half step before this one [S, 3] (m/s); dt (s); detection_factor: a pair
-    without a live contact becomes one when d <= detection_factor (r_i + r_j); step: iteration
-    number (contacts made before `cohesive_threshold_iter` are cohesive, as in YADE).
-    """
-    sep = slots.sep0 + w
-    d = jnp.sqrt(_dot(sep, sep))
-    n = sep / d[:, None]
-
-    created = ~hist.active & (d <= detection_factor * slots.r_sum)
-    active = hist.active | created
-    fresh = lambda new, old: jnp.where(created.reshape(created.shape + (1,) * (old.ndim - 1)), new, old)  # noqa: E731
-    zero3 = jnp.zeros_like(hist.eps_t)
-    cohesive = fresh(step < opts.cohesive_threshold_iter, hist.cohesive)
-    l0 = fresh(d, hist.l0)
-    w0 = fresh(w, hist.w0)
-    n_prev = fresh(n, hist.n_prev)
-    eps_t = fresh(zero3, hist.eps_t)
-    eps_t_pl = fresh(zero3, hist.eps_t_pl)
-    kappa = fresh(jnp.zeros_like(d), hist.kappa)
-    eps_n_pl = fresh(jnp.zeros_like(d), hist.eps_n_pl)
-
-    # Normal strain, free of cancellation (see module docstring).
-    s_ref = slots.sep0 + w0
-    dw = w - w0
-    eps_n = (2.0 * _dot(s_ref, dw) + _dot(dw, dw)) / ((d + l0) * l0)
-
-    # Shear: small-angle rotation of the stored vector, then the alpha-scaled increment (cpm-law 3.3, 3.4, 4.2).
-    t = jnp.cross(n_prev, n)
-    eps_t = eps_t - jnp.cross(eps_t, t)
-    alpha = slots.r_sum / d
-    rel = alpha[:, None] * dv
-    rel_t = rel - _dot(n, rel)[:, None] * n
-    eps_t = eps_t + (dt / l0)[:, None] * rel_t
-
-    E, G = const.young, const.shear
-    eps_n = eps_n + const.prestress / E
-    e = eps_n - eps_n_pl
-    e_pos = jnp.maximum(e, 0.0)
-    # With xi = 0 (the default) only tensile strain drives damage; the exact branch keeps it bitwise.
-    eps_eq = jnp.where(const.xi == 0, e_pos,
-                       _safe_norm(jnp.concatenate([e_pos[:, None], jnp.expand_dims(jnp.asarray(const.xi), -1) * eps_t], axis=1)))
-    kappa = jnp.maximum(kappa, eps_eq)
-    omega = jnp.where(cohesive, damage(kappa, const, material.dam_law, material.never_damage), 1.0)
-    sigma_n = jnp.where(e > 0, (1.0 - omega) * E * e, E * e)
-
-    # Compressive cap (cpm-law 4.8, quirk 11.27): off unless eps_soft < 0.
-    sigma_soft = E * (opts.eps_soft + opts.rel_kn_soft * (e - opts.eps_soft))
-    capped = (opts.eps_soft < 0) & (e < opts.eps_soft) & (sigma_soft > sigma_n)
-    eps_n_pl = jnp.where(capped, eps_n_pl + (sigma_n - sigma_soft) / E, eps_n_pl)
-    sigma_n = jnp.where(capped, sigma_soft, sigma_n)
-
-    # Mohr-Coulomb return with damaged cohesion; the plastic increment uses the scaled stress (11.12).
-    trial = G * (eps_t - eps_t_pl)
-    y = jnp.maximum(0.0, const.cohesion * (1.0 - omega) - sigma_n * const.tan_phi)
-    s_norm = _safe_norm(trial)
-    yielding = s_norm > y
-    k = jnp.where(yielding, y / jnp.where(yielding, s_norm, 1.0), 1.0)
-    sigma_t = k[:, None] * trial
-    eps_t_pl = jnp.where(yielding[:, None], eps_t_pl + sigma_t * ((1.0 - k) / G)[:, None], eps_t_pl)
-    sigma_n = sigma_n - const.prestress
-
-    removed = active & (eps_n > 0) & (~cohesive | (omega > opts.omega_threshold))
-    active = active & ~removed
-    force = jnp.where(active[:, None], slots.area[:, None] * (sigma_n[:, None] * n + sigma_t), 0.0)
-
-    keep = lambda a, empty: jnp.where(active.reshape(active.shape + (1,) * (a.ndim - 1)), a, empty)  # noqa: E731
-    new_hist = SlotHistory(
-        active=active, cohesive=keep(cohesive, False), l0=keep(l0, 1.0), w0=keep(w0, 0.0),
-        n_prev=keep(n, 0.0), eps_t=keep(eps_t, 0.0), eps_t_pl=keep(eps_t_pl, 0.0),
-        kappa=keep(kappa, 0.0), eps_n_pl=keep(eps_n_pl, 0.0),
-    )
-    out = SlotOutputs(force=force, eps_n=eps_n, sigma_n=sigma_n, sigma_t=sigma_t, omega=omega,
-                      active=active, removed=removed, created=created)
-    return out, new_hist
-
-
-def slot_elastic_energy(const: ContactConstants, slots: Slots, hist: SlotHistory, out: SlotOutputs):
-    """Recoverable energy stored in each slot, J [S]: A L0 (sigmaN e / 2 + |sigmaT|^2 / (2 G alpha)).
-
-    The shear strain grows by alpha du / L0 with alpha = (r_i + r_j) / d (cpm-law 3.4), so a shear
-    displacement du stores |sigmaT|^2 / (2 G alpha) per unit volume, not / (2 G). With damage this is
-    the secant (unloading) energy; plastic work is not included.
-    """
-    return jnp.where(out.active, _elastic_energy(const, slots.area, hist.l0, slots.r_sum, hist.eps_n_pl, out), 0.0)
-
-
-def _elastic_energy(const, area, l0, r_sum, eps_n_pl, out):
-    e = out.eps_n - eps_n_pl
-    sig = out.sigma_n + const.prestress
-    d = l0 * (1.0 + out.eps_n - const.prestress / const.young)
-    shear = _dot3(out.sigma_t, out.sigma_t) if isinstance(out.sigma_t, tuple) else _dot(out.sigma_t, out.sigma_t)
-    return area * l0 * (0.5 * sig * e + 0.5 * shear * d / (r_sum * const.shear))
-
-
-# ------------------------------------------------------------------------------------------------
-# Permanent bonds: the fast path of the law for bonds that can never be removed.
-#
-# With dam_law 1 (or never_damage) omega < 1 always, so a cohesive bond with omega_threshold >= 1
-# is never removed, and a bond that is never removed is never re-created: `created`, `removed`
-# and every where-mask on them are constant. `cpm_law` then reduces, operation for operation, to
-# `permanent_bond_law` below, which keeps only the live arithmetic and stores vectors as [3, S]
-# (structure of arrays) so that XLA:CPU fuses the whole law into one vectorised loop over S.
-# Up to one reciprocal replacing divisions by d, the floating-point operations are those of
-# `cpm_law`; tests/test_fast_bonds.py checks the two against each other.
-
-
-@pytree_dataclass
-class BondState:
-    """History of permanent bonds in structure-of-arrays layout: vectors are (x, y, z) tuples of [S]."""
-
-    n_prev: jax.Array
-    eps_t: jax.Array
-    eps_t_pl: jax.Array
-    kappa: jax.Array
-    eps_n_pl: jax.Array
-
-
-@pytree_dataclass
-class PermanentBonds:
-    """Per-chunk constants of the permanent-bond kernel.
-
-    sep0 (x, y, z) of [S] (m), l0 [S] (m), r_sum [S] (m), area [S] (m^2), i, j [S]. The static flags
-    drop branches that are constant for the run.
-    """
-
-    i: jax.Array
-    j: jax.Array
-    sep0: jax.Array
-    l0: jax.Array
-    r_sum: jax.Array
-    area: jax.Array
-    cap: bool = static_field(default=True)
-    xi: bool = static_field(default=True)
-    prestress: bool = static_field(default=True)
-    contacts: bool = static_field(default=True)
-
-
 @dataclasses.dataclass(frozen=True)
-class BondFastPath:
-    """Static description of a run's permanent bonds (hashable: a jit static argument).
+class CpmLaw:
+    """YADE's Ig2 + Ip2 + Law2 for a set of slots (cpm-law sections 3, 4, 6), as a static value.
 
-    cap, xi, prestress: whether the compressive cap, the shear contribution to the equivalent
-    strain and the isotropic prestress can be nonzero; contacts: whether any late-contact slot is
-    real (all padding: the contact law is skipped).
+    permanent: the slots are bonds that can never be removed (see `select_law`), so creation,
+    removal and every mask on them are constant and skipped; `active`, `cohesive`, `l0`, `w0` of
+    the history pass through unchanged. cap, xi, prestress: whether the compressive cap, the shear
+    contribution to the equivalent strain and the isotropic prestress can be nonzero (branches that
+    are constant for the run are dropped; True keeps them).
     """
 
-    cap: bool
-    xi: bool
-    prestress: bool
-    contacts: bool = True
+    permanent: bool = False
+    cap: bool = True
+    xi: bool = True
+    prestress: bool = True
+
+    def __call__(self, const: ContactConstants, opts: LawOptions, material: CpmMaterial, slots: sl.Slots,
+                 hist: sl.SlotHistory, w: sl.Vec3, dv: sl.Vec3, dt, step, detection_factor=1.0
+                 ) -> tuple[sl.SlotOutputs, sl.SlotHistory]:
+        """One step for every slot. w: u_j - u_i, change of the separation since the reference
+        configuration (m); dv: v_j - v_i at the half step before this one (m/s); dt (s); step: the
+        iteration number (contacts made before `cohesive_threshold_iter` are cohesive, as in
+        YADE); a pair without a live contact becomes one when d <= detection_factor (r_i + r_j)."""
+        sep = tuple(slots.sep0[c] + w[c] for c in range(3))
+        d = jnp.sqrt(sl.dot3(sep, sep))
+        inv_d = 1.0 / d
+        n = tuple(sep[c] * inv_d for c in range(3))
+        if self.permanent:
+            # w0 = 0 for bonds made at step 0 and never broken: s_ref = sep0, dw = w.
+            h, s_ref, dw, created = hist, slots.sep0, w, None
+        else:
+            created = ~hist.active & (d <= detection_factor * slots.r_sum)
+            fresh = lambda new, old: jnp.where(created, new, old)  # noqa: E731
+            fresh3 = lambda new, old: tuple(fresh(a, b) for a, b in zip(new, old))  # noqa: E731
+            zero, zero3 = jnp.zeros_like(d), sl.zeros3(d.shape[0])
+            h = sl.SlotHistory(active=hist.active | created,
+                            cohesive=fresh(step < opts.cohesive_threshold_iter, hist.cohesive),
+                            l0=fresh(d, hist.l0), w0=fresh3(w, hist.w0), n_prev=fresh3(n, hist.n_prev),
+                            eps_t=fresh3(zero3, hist.eps_t), eps_t_pl=fresh3(zero3, hist.eps_t_pl),
+                            kappa=fresh(zero, hist.kappa), eps_n_pl=fresh(zero, hist.eps_n_pl))
+            s_ref = tuple(slots.sep0[c] + h.w0[c] for c in range(3))
+            dw = tuple(w[c] - h.w0[c] for c in range(3))
+        l0 = h.l0
+        eps_n = (2.0 * sl.dot3(s_ref, dw) + sl.dot3(dw, dw)) / ((d + l0) * l0)
+
+        # Shear: small-angle rotation of the stored vector, then the alpha-scaled increment (cpm-law 3.3, 3.4, 4.2).
+        ct = sl.cross3(h.eps_t, sl.cross3(h.n_prev, n))
+        alpha = slots.r_sum * inv_d
+        rel = tuple(alpha * dv[c] for c in range(3))
+        rn = sl.dot3(n, rel)
+        dt_over_l0 = dt / l0
+        eps_t = tuple(h.eps_t[c] - ct[c] + dt_over_l0 * (rel[c] - rn * n[c]) for c in range(3))
+
+        E, G = const.young, const.shear
+        if self.prestress:
+            eps_n = eps_n + const.prestress / E
+        eps_n_pl = h.eps_n_pl
+        e = eps_n - eps_n_pl
+        e_pos = jnp.maximum(e, 0.0)
+        eps_eq = e_pos
+        if self.xi:
+            # With xi = 0 only tensile strain drives damage; the exact branch keeps it bitwise.
+            xi = const.xi
+            s = tuple(xi * c for c in eps_t)
+            eps_eq = jnp.where(xi == 0, e_pos, sl.safe_sqrt(((e_pos * e_pos + s[0] * s[0]) + s[1] * s[1]) + s[2] * s[2]))
+        kappa = jnp.maximum(h.kappa, eps_eq)
+        omega = damage(kappa, const, material.dam_law, material.never_damage)
+        if not self.permanent:
+            omega = jnp.where(h.cohesive, omega, 1.0)
+        sigma_n = jnp.where(e > 0, (1.0 - omega) * E * e, E * e)
+
+        if self.cap:
+            # Compressive cap (cpm-law 4.8, quirk 11.27): off unless eps_soft < 0.
+            sigma_soft = E * (opts.eps_soft + opts.rel_kn_soft * (e - opts.eps_soft))
+            capped = (opts.eps_soft < 0) & (e < opts.eps_soft) & (sigma_soft > sigma_n)
+            eps_n_pl = jnp.where(capped, eps_n_pl + (sigma_n - sigma_soft) / E, eps_n_pl)
+            sigma_n = jnp.where(capped, sigma_soft, sigma_n)
+
+        # Mohr-Coulomb return with damaged cohesion; the plastic increment uses the scaled stress (11.12).
+        trial = tuple(G * (eps_t[c] - h.eps_t_pl[c]) for c in range(3))
+        y = jnp.maximum(0.0, const.cohesion * (1.0 - omega) - sigma_n * const.tan_phi)
+        s_norm = sl.safe_sqrt(sl.dot3(trial, trial))
+        yielding = s_norm > y
+        k = jnp.where(yielding, y / jnp.where(yielding, s_norm, 1.0), 1.0)
+        sigma_t = tuple(k * trial[c] for c in range(3))
+        kk = (1.0 - k) / G
+        eps_t_pl = tuple(jnp.where(yielding, h.eps_t_pl[c] + sigma_t[c] * kk, h.eps_t_pl[c]) for c in range(3))
+        if self.prestress:
+            sigma_n = sigma_n - const.prestress
+
+        force = tuple(slots.area * (sigma_n * n[c] + sigma_t[c]) for c in range(3))
+        new = sl.SlotHistory(active=h.active, cohesive=h.cohesive, l0=l0, w0=h.w0, n_prev=n, eps_t=eps_t,
+                          eps_t_pl=eps_t_pl, kappa=kappa, eps_n_pl=eps_n_pl)
+        if self.permanent:
+            none = jnp.zeros_like(h.active)
+            return sl.SlotOutputs(force=force, eps_n=eps_n, sigma_n=sigma_n, sigma_t=sigma_t, omega=omega,
+                               active=h.active, removed=none, created=none), new
+        removed = h.active & (eps_n > 0) & (~h.cohesive | (omega > opts.omega_threshold))
+        active = h.active & ~removed
+        keep = lambda a, empty: jnp.where(active, a, empty)  # noqa: E731
+        keep3 = lambda a, empty: tuple(keep(c, empty) for c in a)  # noqa: E731
+        new = sl.SlotHistory(active=active, cohesive=keep(new.cohesive, False), l0=keep(l0, 1.0), w0=keep3(new.w0, 0.0),
+                          n_prev=keep3(n, 0.0), eps_t=keep3(eps_t, 0.0), eps_t_pl=keep3(eps_t_pl, 0.0),
+                          kappa=keep(kappa, 0.0), eps_n_pl=keep(eps_n_pl, 0.0))
+        out = sl.SlotOutputs(force=keep3(force, 0.0), eps_n=eps_n, sigma_n=sigma_n, sigma_t=sigma_t, omega=omega,
+                          active=active, removed=removed, created=created)
+        return out, new
 
 
 def _concrete(x):
@@ -385,137 +226,31 @@ def _concrete(x):
         return None
 
 
-def bond_fast_path(material: CpmMaterial, opts: LawOptions, const: ContactConstants, slots: Slots,
-                   hist: SlotHistory) -> BondFastPath | None:
-    """Host side: the fast-path description when the bonds are permanent, else None.
+def select_law(material: CpmMaterial, opts: LawOptions, const: ContactConstants, *, permanent: bool = True) -> CpmLaw:
+    """Host side: the law for bonds made at step 0 with this material and these options.
 
-    Permanent: dam_law 1 or never_damage (omega < 1), omega_threshold >= 1, and a history in
-    which every bond is live and cohesive with w0 = 0 (bonds made at step 0, never broken).
-    Any traced (non-concrete) input gives None, i.e. the general law.
+    Permanent when allowed (`permanent`) and the bonds can never be removed: dam_law 1 or
+    never_damage (then omega < 1) with omega_threshold >= 1, so a cohesive bond is never removed
+    and never re-created. Branch flags are False only where the concrete values make the branch
+    constant (traced values keep every branch).
     """
-    thr, active, cohesive, w0 = (_concrete(a) for a in (opts.omega_threshold, hist.active, hist.cohesive, hist.w0))
-    if thr is None or active is None or cohesive is None or w0 is None or slots.size == 0:
-        return None
-    if not ((material.dam_law == 1 or material.never_damage) and float(thr) >= 1.0):
-        return None
-    if not (active.all() and cohesive.all() and not w0.any()):
-        return None
-    soft, xi, pre = (_concrete(a) for a in (opts.eps_soft, const.xi, const.prestress))
-    return BondFastPath(cap=soft is None or bool(np.any(soft < 0)),
-                        xi=xi is None or bool(np.any(xi != 0)), prestress=pre is None or bool(np.any(pre != 0)))
+    thr, soft, xi, pre = (_concrete(a) for a in (opts.omega_threshold, opts.eps_soft, const.xi, const.prestress))
+    can_break = not (material.dam_law == 1 or material.never_damage) or thr is None or float(thr) < 1.0
+    return CpmLaw(permanent=permanent and not can_break, cap=soft is None or bool(np.any(soft < 0)),
+                  xi=xi is None or bool(np.any(xi != 0)), prestress=pre is None or bool(np.any(pre != 0)))
 
 
-def permanent_bonds(slots: Slots, hist: SlotHistory, spec: BondFastPath) -> PermanentBonds:
-    """Kernel constants from bond slots and their permanent history; jit-safe."""
-    return PermanentBonds(i=slots.i, j=slots.j, sep0=_split(slots.sep0), l0=hist.l0, r_sum=slots.r_sum,
-                          area=slots.area, cap=spec.cap, xi=spec.xi, prestress=spec.prestress,
-                          contacts=spec.contacts)
+def elastic_energy(const: ContactConstants, slots: sl.Slots, hist: sl.SlotHistory, out: sl.SlotOutputs):
+    """Recoverable energy stored in each slot, J [S]: A L0 (sigmaN e / 2 + |sigmaT|^2 / (2 G alpha)).
 
-
-def _split(a):
-    return tuple(a[:, c] for c in range(3))
-
-
-def to_bond_state(hist: SlotHistory) -> BondState:
-    return BondState(n_prev=_split(hist.n_prev), eps_t=_split(hist.eps_t), eps_t_pl=_split(hist.eps_t_pl),
-                     kappa=hist.kappa, eps_n_pl=hist.eps_n_pl)
-
-
-def from_bond_state(hist: SlotHistory, b: BondState) -> SlotHistory:
-    """The SlotHistory of permanent bonds after a run: `hist` (active, cohesive, l0, w0 unchanged)
-    with the evolved fields of `b`."""
-    return SlotHistory(active=hist.active, cohesive=hist.cohesive, l0=hist.l0, w0=hist.w0,
-                       n_prev=jnp.stack(b.n_prev, axis=1), eps_t=jnp.stack(b.eps_t, axis=1),
-                       eps_t_pl=jnp.stack(b.eps_t_pl, axis=1), kappa=b.kappa,
-                       eps_n_pl=b.eps_n_pl)
-
-
-@pytree_dataclass
-class BondOutputs:
-    """Per-bond results of `permanent_bond_law`: force on sphere i (x, y, z) of [S] (N) and what
-    the recorders use."""
-
-    force: jax.Array
-    eps_n: jax.Array
-    sigma_n: jax.Array
-    sigma_t: tuple  # (x, y, z) of [S]
-    omega: jax.Array
-
-
-def _cross(a, b):
-    # Same operation order as jnp.cross, so results match cpm_law bitwise.
-    return (a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0])
-
-
-def _dot3(a, b):
-    return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
-
-
-def permanent_bond_law(const: ContactConstants, opts: LawOptions, material: CpmMaterial, pb: PermanentBonds,
-                       hist: BondState, w, dv, dt_over_l0) -> tuple[BondOutputs, BondState]:
-    """`cpm_law` for permanent bonds (see above). w, dv: (x, y, z) of [S] (m, m/s); dt_over_l0 =
-    dt / l0 [S]. Divisions by d go through one reciprocal (results differ from `cpm_law` by ulps)."""
-    sep = tuple(pb.sep0[c] + w[c] for c in range(3))
-    d = jnp.sqrt(_dot3(sep, sep))
-    inv_d = 1.0 / d
-    n = tuple(sep[c] * inv_d for c in range(3))
-    l0 = pb.l0
-    # s_ref = sep0 and dw = w because w0 = 0 for permanent bonds.
-    eps_n = (2.0 * _dot3(pb.sep0, w) + _dot3(w, w)) / ((d + l0) * l0)
-
-    n_prev = hist.n_prev
-    t = _cross(n_prev, n)
-    eps_t0 = hist.eps_t
-    ct = _cross(eps_t0, t)
-    eps_t = tuple(eps_t0[c] - ct[c] for c in range(3))
-    alpha = pb.r_sum * inv_d
-    rel = tuple(alpha * dv[c] for c in range(3))
-    rn = _dot3(n, rel)
-    rel_t = tuple(rel[c] - rn * n[c] for c in range(3))
-    eps_t = tuple(eps_t[c] + dt_over_l0 * rel_t[c] for c in range(3))
-
-    E, G = const.young, const.shear
-    if pb.prestress:
-        eps_n = eps_n + const.prestress / E
-    eps_n_pl = hist.eps_n_pl
-    e = eps_n - eps_n_pl
-    e_pos = jnp.maximum(e, 0.0)
-    if pb.xi:
-        xi = const.xi
-        eps_eq = jnp.where(xi == 0, e_pos,
-                           _safe_norm(jnp.stack([e_pos, xi * eps_t[0], xi * eps_t[1], xi * eps_t[2]], axis=-1)))
-    else:
-        eps_eq = e_pos
-    kappa = jnp.maximum(hist.kappa, eps_eq)
-    omega = damage(kappa, const, material.dam_law, material.never_damage)
-    sigma_n = jnp.where(e > 0, (1.0 - omega) * E * e, E * e)
-
-    if pb.cap:
-        sigma_soft = E * (opts.eps_soft + opts.rel_kn_soft * (e - opts.eps_soft))
-        capped = (opts.eps_soft < 0) & (e < opts.eps_soft) & (sigma_soft > sigma_n)
-        eps_n_pl = jnp.where(capped, eps_n_pl + (sigma_n - sigma_soft) / E, eps_n_pl)
-        sigma_n = jnp.where(capped, sigma_soft, sigma_n)
-
-    pl0 = hist.eps_t_pl
-    trial = tuple(G * (eps_t[c] - pl0[c]) for c in range(3))
-    y = jnp.maximum(0.0, const.cohesion * (1.0 - omega) - sigma_n * const.tan_phi)
-    s2 = _dot3(trial, trial)
-    pos = s2 > 0
-    s_norm = jnp.where(pos, jnp.sqrt(jnp.where(pos, s2, 1.0)), 0.0)
-    yielding = s_norm > y
-    k = jnp.where(yielding, y / jnp.where(yielding, s_norm, 1.0), 1.0)
-    sigma_t = tuple(k * trial[c] for c in range(3))
-    kk = (1.0 - k) / G
-    eps_t_pl = tuple(jnp.where(yielding, pl0[c] + sigma_t[c] * kk, pl0[c]) for c in range(3))
-    if pb.prestress:
-        sigma_n = sigma_n - const.prestress
-
-    force = tuple(pb.area * (sigma_n * n[c] + sigma_t[c]) for c in range(3))
-    new = BondState(n_prev=n, eps_t=eps_t, eps_t_pl=eps_t_pl, kappa=kappa, eps_n_pl=eps_n_pl)
-    out = BondOutputs(force=force, eps_n=eps_n, sigma_n=sigma_n, sigma_t=sigma_t, omega=omega)
-    return out, new
-
-
-def permanent_bond_energy(const: ContactConstants, pb: PermanentBonds, hist: BondState, out: BondOutputs):
-    """`slot_elastic_energy` of permanent bonds, J [S]."""
-    return _elastic_energy(const, pb.area, pb.l0, pb.r_sum, hist.eps_n_pl, out)
+    The shear strain grows by alpha du / L0 with alpha = (r_i + r_j) / d (cpm-law 3.4), so a shear
+    displacement du stores |sigmaT|^2 / (2 G alpha) per unit volume, not / (2 G). With damage this is
+    the secant (unloading) energy; plastic work is not included.
+    """
+    l0 = hist.l0
+    e = out.eps_n - hist.eps_n_pl
+    sig = out.sigma_n + const.prestress
+    d = l0 * (1.0 + out.eps_n - const.prestress / const.young)
+    shear = sl.dot3(out.sigma_t, out.sigma_t)
+    u = slots.area * l0 * (0.5 * sig * e + 0.5 * shear * d / (slots.r_sum * const.shear))
+    return jnp.where(out.active, u, 0.0)

@@ -41,9 +41,12 @@ def validate_material(material: cpm.CpmMaterial) -> None:
 def build_model(specimen: Specimen, material: cpm.CpmMaterial, loads: PrescribedMotion, dt: float, *,
                 damping: float = 0.0, law: cpm.LawOptions | None = None, int_radius: float = 1.5,
                 skin: float | None = None, contact_capacity: int | None = None,
-                check_time_step: bool = True) -> tuple[Model, "ContactManager"]:
+                check_time_step: bool = True, permanent_bonds: bool = True) -> tuple[Model, "ContactManager"]:
     """Bonds at t = 0 for pairs within int_radius (r_i + r_j), late-contact candidates within
     skin (m, default one sphere radius) of touching, and checks of every input.
+
+    The bonds run the permanent-bond law when they cannot break (`cpm.select_law`; the same
+    arithmetic without creation and removal) unless permanent_bonds is False.
 
     Raises ValueError for a non-physical material, dt <= 0 or above the P-wave limit
     r sqrt(rho / E), damping outside [0, 1), coincident spheres.
@@ -65,10 +68,12 @@ def build_model(specimen: Specimen, material: cpm.CpmMaterial, loads: Prescribed
     bonded = np.stack([np.asarray(bonds.i), np.asarray(bonds.j)], axis=1)
     skin = float(specimen.radii.max()) if skin is None else float(skin)
     cand = _contacts.find_candidates(specimen, np.zeros((specimen.n_spheres, 3)), bonded, skin, contact_capacity)
+    law = law or cpm.LawOptions()
     model = Model(
         x0=specimen.positions, radii=specimen.radii, volumes=4.0 / 3.0 * np.pi * specimen.radii ** 3,
-        material=material, law=law or cpm.LawOptions(), bonds=bonds,
+        material=material, law=law, bonds=bonds,
         contacts=_contacts.candidate_slots(specimen, cand), loads=loads, dt=dt, damping=float(damping),
+        bond_law=cpm.select_law(material, law, cpm.mix_materials(material), permanent=permanent_bonds),
     )
     return model, ContactManager(specimen=specimen, bonded=bonded, candidates=cand)
 
@@ -106,4 +111,9 @@ class ContactManager:
 
 def model_with_damping(model: Model, damping: float) -> Model:
     return replace(model, damping=float(damping))
+
+
+def with_general_law(model: Model) -> Model:
+    """The model with its bonds on the general law (creation and removal masks kept)."""
+    return replace(model, bond_law=dataclasses.replace(model.bond_law, permanent=False))
 

@@ -77,7 +77,9 @@ class Phase:
 @dataclasses.dataclass
 class AdaptiveRun:
     """Result of an adaptive run. recording: the phases' records concatenated (fields every
-    recorder.field_stride steps); indicator: [k, 2] rows (step, value) of the checks made."""
+    recorder.field_stride steps); indicator: [k, 2] rows (step, value) of the checks made;
+    bases: the POD bases built at the updates; reduced_bases: the bases [3N, m'] the reduced
+    stretches ran in (POD modes, the lifting columns and the switch velocity)."""
 
     state: dy.State
     recording: dy.Recording
@@ -86,6 +88,7 @@ class AdaptiveRun:
     timings: dict
     indicator: np.ndarray
     bases: list[pod.Basis]
+    reduced_bases: list[np.ndarray]
 
     @property
     def full_order_steps(self) -> int:
@@ -162,11 +165,6 @@ def _with_stride(recorder: dy.Recorder, stride: int) -> dy.Recorder:
     return replace(recorder, field_stride=int(stride))
 
 
-def _keep_fields(rec: dy.Recording, stride: int) -> dy.Recording:
-    keep = rec.field_steps % stride == 0
-    return dataclasses.replace(rec, fields=rec.fields[keep], field_steps=rec.field_steps[keep])
-
-
 class _Runner:
     """Bookkeeping shared by the schedules: phases, switches, records and timings."""
 
@@ -182,6 +180,7 @@ class _Runner:
         self.phases: list[Phase] = []
         self.switches: list[Switch] = []
         self.bases: list[pod.Basis] = []
+        self.reduced_bases: list[np.ndarray] = []
         self.timings = {"wall_time_s": 0.0, "compile_time_s": 0.0}
         self.rmap = None  # the reduced map while in reduced order
 
@@ -215,7 +214,7 @@ class _Runner:
             self.switches.append(sw)
             self.rmap = None
         rec = self._run(dy.full_map(self.model), n_steps, 1, "full", 0)
-        self.parts[-1] = _keep_fields(rec, self.stride)
+        self.parts[-1] = rec.subsample_fields(self.stride)
         self._snapshots = rec.fields
         return rec
 
@@ -224,13 +223,13 @@ class _Runner:
         basis = pod.pod_basis(self._snapshots, np.asarray(self.model.free), n_modes=n_modes)
         self.bases.append(basis)
         self.rmap, self.state, sw = enter_reduced(self.model, basis, self.state, self.lifting)
+        self.reduced_bases.append(np.asarray(self.rmap.basis))
         self.switches.append(sw)
         self.k = 1
         if self.max_step_multiple > 1:
             # The reduced stable step of this basis at the switch state (Phi^T K Phi by JVPs).
-            dt_crit = rom.critical_time_step(rom.reduced_omega_max(self.model, self.rmap, self.state))
-            self.k = min(self.max_step_multiple, rom.step_multiple(self.model.dt, dt_crit, safety=self.safety,
-                                                                   load_period=self.model.loads.fastest_period()))
+            self.k, _, _ = rom.stable_step_multiple(self.model, self.rmap, safety=self.safety, state=self.state,
+                                                    max_multiple=self.max_step_multiple)
 
     def reduced(self, n_steps: int) -> None:
         # Field records at every multiple of the output stride inside this stretch: the stretch's
@@ -240,7 +239,7 @@ class _Runner:
         fit = math.gcd(stride, n_steps)
         k = max(d for d in range(1, self.k + 1) if fit % d == 0)
         rec = self._run(self.rmap, n_steps, stride, "reduced", int(self.rmap.basis.shape[1]), k)
-        self.parts[-1] = _keep_fields(rec, self.stride)
+        self.parts[-1] = rec.subsample_fields(self.stride)
         return rec
 
     def finish(self, indicator=()) -> AdaptiveRun:
@@ -249,7 +248,8 @@ class _Runner:
             self.switches.append(sw)
         return AdaptiveRun(state=self.state, recording=dy.Recording.concatenate(self.parts), phases=self.phases,
                            switches=self.switches, timings=self.timings,
-                           indicator=np.asarray(indicator, float).reshape(-1, 2), bases=self.bases)
+                           indicator=np.asarray(indicator, float).reshape(-1, 2), bases=self.bases,
+                           reduced_bases=self.reduced_bases)
 
 
 def run_cyclic(model: dy.Model, state: dy.State, n_steps: int, recorder: dy.Recorder, *, cycle_steps: int,

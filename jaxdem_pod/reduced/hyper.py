@@ -30,14 +30,16 @@ import numpy as np
 import scipy.linalg
 
 from ..dem import cpm
+from ..dem import slots as sl
 from ..dem import dynamics as dy
-from ..dem.loads import PrescribedMotion
 from .rom import ReducedMap
 
 
-def slot_contributions(basis, slots: cpm.Slots, force) -> jax.Array:
-    """g_e = (Phi_i - Phi_j)^T F_e [S, m] (N) for slot forces F_e on sphere i [S, 3] (cpm-law 4.14)."""
+def slot_contributions(basis, slots: sl.Slots, force) -> jax.Array:
+    """g_e = (Phi_i - Phi_j)^T F_e [S, m] (N) for slot forces F_e on sphere i ((x, y, z) of [S] or
+    [S, 3]; cpm-law 4.14)."""
     phi = basis.reshape(-1, 3, basis.shape[1])
+    force = sl.stack3(force) if isinstance(force, tuple) else force
     return jnp.einsum("sk,skm->sm", force, phi[slots.i] - phi[slots.j])
 
 
@@ -45,14 +47,10 @@ def slot_contributions(basis, slots: cpm.Slots, force) -> jax.Array:
 def _training_scan(model, cmap, basis, state, k, n_frames, stride):
     recorder = dy.make_recorder(model.n_spheres, energy=False)
     step = functools.partial(dy.leapfrog_step, model, cmap, recorder, k)
-    dt = k * model.dt
 
     def frame(s, _):
         # The slot forces the next step will apply: the same force call as in leapfrog_step.
-        up, vp_half, _, _ = dy._prescribed(model, s.n * model.dt, dt)
-        u = jnp.where(model.free, cmap.displacement(s.q), up)
-        v = jnp.where(model.free, cmap.velocity(s.qdot), vp_half)
-        _, _, _, (out_b, out_c) = dy.internal_force(model, u, v, dt, s.bonds, s.contacts, s.n)
+        _, _, _, _, (out_b, out_c), _ = dy.step_force(model, cmap, s, k)
         g = jnp.concatenate([slot_contributions(basis, model.bonds, out_b.force),
                              slot_contributions(basis, model.contacts, out_c.force)])
         s, _ = jax.lax.scan(lambda c, _: step(c), s, None, length=stride)
@@ -190,13 +188,6 @@ class SubModel:
         return (f[:, self.observed] - u_ref[self.observed]) @ self.recover.T
 
 
-def _cut_slots(slots: cpm.Slots, keep, weights, index) -> cpm.Slots:
-    return cpm.Slots(i=jnp.asarray(index[np.asarray(slots.i)[keep]], jnp.int32),
-                     j=jnp.asarray(index[np.asarray(slots.j)[keep]], jnp.int32),
-                     sep0=jnp.asarray(np.asarray(slots.sep0)[keep]), r_sum=jnp.asarray(np.asarray(slots.r_sum)[keep]),
-                     area=jnp.asarray(np.asarray(slots.area)[keep] * weights))
-
-
 def sub_model(model: dy.Model, rmap: ReducedMap, sampling: Sampling, keep_spheres=()) -> SubModel:
     """Build the hyper-reduced sub-model of `model` in the reduced map `rmap` (see module docstring).
 
@@ -225,15 +216,15 @@ def sub_model(model: dy.Model, rmap: ReducedMap, sampling: Sampling, keep_sphere
     index[spheres] = np.arange(spheres.size)
     dofs = (3 * spheres[:, None] + np.arange(3)[None, :]).ravel()
 
-    bonds = _cut_slots(model.bonds, bonds_keep, bonds_w, index)
+    x0, radii = np.asarray(model.x0)[spheres], np.asarray(model.radii)[spheres]
+    bonds = sl.subset_slots(model.bonds, bonds_keep, index, bonds_w)
     # At least one (inert) contact slot so that every array of the step keeps a non-zero size.
-    contacts = cpm.pad_slots(_cut_slots(model.contacts, cont_keep, cont_w, index), max(1, cont_keep.size))
+    contacts = sl.pad_slots(sl.subset_slots(model.contacts, cont_keep, index, cont_w), max(1, cont_keep.size))
     lp = model.loads
-    loads = PrescribedMotion(prescribed=jnp.asarray(np.asarray(lp.prescribed)[dofs]),
-                             sine_amplitude=jnp.asarray(np.asarray(lp.sine_amplitude)[:, dofs]),
-                             sine_frequency=lp.sine_frequency, velocity=jnp.asarray(np.asarray(lp.velocity)[dofs]))
-    sub = dataclasses.replace(model, x0=jnp.asarray(np.asarray(model.x0)[spheres]),
-                              radii=jnp.asarray(np.asarray(model.radii)[spheres]),
+    loads = dataclasses.replace(lp, prescribed=jnp.asarray(np.asarray(lp.prescribed)[dofs]),
+                                sine_amplitude=jnp.asarray(np.asarray(lp.sine_amplitude)[:, dofs]),
+                                velocity=jnp.asarray(np.asarray(lp.velocity)[dofs]))
+    sub = dataclasses.replace(model, x0=jnp.asarray(x0), radii=jnp.asarray(radii),
                               volumes=jnp.asarray(np.asarray(model.volumes)[spheres]),
                               bonds=bonds, contacts=contacts, loads=loads)
     # Full reduced mass: only the force is hyper-reduced, so the kinetic energy and the stable

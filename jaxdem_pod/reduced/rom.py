@@ -63,11 +63,18 @@ def reduced_mass(model: dy.Model, basis) -> jax.Array:
 
 
 def reduced_map(model: dy.Model, basis: Basis | jax.Array, u_ref=None) -> ReducedMap:
+    """The reduced coordinate map of `basis` ([3N, m], or a `Basis` whose mean is the default
+    u_ref). Its mass is rebuilt from the model's density, so it may be traced (gradients); the
+    shape and zero-rows checks run whenever the basis is concrete."""
     phi = jnp.asarray(basis.modes if isinstance(basis, Basis) else basis)
-    free = np.asarray(model.free)
-    if phi.ndim != 2 or phi.shape[0] != free.shape[0]:
-        raise ValueError(f"basis: must have shape [{free.shape[0]}, m] (got {tuple(phi.shape)})")
-    if np.any(np.abs(np.asarray(phi)[~free]) > 0):
+    n_dofs = model.free.shape[0]
+    if phi.ndim != 2 or phi.shape[0] != n_dofs:
+        raise ValueError(f"basis: must have shape [{n_dofs}, m] (got {tuple(phi.shape)})")
+    try:
+        prescribed_rows = np.abs(np.asarray(phi)[~np.asarray(model.free)])
+    except jax.errors.TracerArrayConversionError:  # traced (gradients): checked where it was made
+        prescribed_rows = np.zeros(0)
+    if np.any(prescribed_rows > 0):
         raise ValueError("basis: has non-zero rows on prescribed DOFs; build it with pod_basis(..., free)")
     if u_ref is None:
         u_ref = basis.mean if isinstance(basis, Basis) else jnp.zeros(phi.shape[0])
@@ -124,7 +131,7 @@ def static_lifting(model: dy.Model, state: dy.State, direction, *, rtol: float =
 def _lifting_solve(model, state, d, x0, rtol, max_iterations):
     """(psi, relative residual) of K_ff psi = -K_fp d, one compiled call (linearisation included)."""
     cmap = dy.full_map(model)
-    u, v = _state_displacements(model, cmap, state, model.dt)
+    u, v, _ = dy.force_inputs(model, cmap, state, model.dt)
     free = model.free
     kop = stiffness_operator(model, state, u, v, model.dt)
 
@@ -138,18 +145,10 @@ def _lifting_solve(model, state, d, x0, rtol, max_iterations):
     return jnp.where(free, psi, 0.0), residual
 
 
-def _state_displacements(model, cmap, state, dt):
-    t = state.n * model.dt
-    up = model.loads.displacement(t)
-    u = jnp.where(model.free, cmap.displacement(state.q), up)
-    v = jnp.where(model.free, cmap.velocity(state.qdot), (up - model.loads.displacement(t - dt)) / dt)
-    return u, v
-
-
 def full_omega_max(model: dy.Model, state: dy.State, iterations: int = 200, seed: int = 0) -> float:
     """Largest natural frequency (rad/s) of the full model, by power iteration on M^-1 K."""
     cmap = dy.full_map(model)
-    u, v = _state_displacements(model, cmap, state, model.dt)
+    u, v, _ = dy.force_inputs(model, cmap, state, model.dt)
     kop = stiffness_operator(model, state, u, v, model.dt)
     m = model.dof_masses()
     free = model.free
@@ -172,7 +171,7 @@ def reduced_stiffness(model: dy.Model, rmap: ReducedMap, state: dy.State | None 
     """Phi^T K Phi [m, m] from m Jacobian-vector products of the force (K is never assembled)."""
     if state is None:
         state = dy.initial_state(model, rmap)
-    u, v = _state_displacements(model, rmap, state, model.dt)
+    u, v, _ = dy.force_inputs(model, rmap, state, model.dt)
     kop = stiffness_operator(model, state, u, v, model.dt)
     kphi = jax.jit(jax.vmap(kop, in_axes=1, out_axes=1))(rmap.basis)
     kr = rmap.basis.T @ kphi
@@ -206,6 +205,19 @@ def step_multiple(dt_base: float, dt_critical: float, *, safety: float = 0.9,
         while divides % k:
             k -= 1
     return k
+
+
+def stable_step_multiple(model: dy.Model, rmap: ReducedMap, *, safety: float = 0.9, min_steps_per_period: int = 40,
+                         divides: int | None = None, state: dy.State | None = None,
+                         max_multiple: int | None = None) -> tuple[int, float, float]:
+    """(k, omega_max rad/s, dt_critical s) of a reduced model: its largest eigenfrequency
+    (`reduced_omega_max` at `state`, default at rest), the leapfrog limit 2 / omega_max, and the
+    step multiple of `step_multiple` under the model's fastest load period, at most max_multiple."""
+    omega = reduced_omega_max(model, rmap, state)
+    dt_crit = critical_time_step(omega)
+    k = step_multiple(model.dt, dt_crit, safety=safety, load_period=model.loads.fastest_period(),
+                      min_steps_per_period=min_steps_per_period, divides=divides)
+    return (k if max_multiple is None else min(k, int(max_multiple))), omega, dt_crit
 
 
 def reduced_state(model: dy.Model, rmap: ReducedMap, full_state: dy.State, full_cmap=None) -> dy.State:

@@ -1,7 +1,7 @@
 """Differentiable probe histories: reverse- and forward-mode derivatives through the chunked scan.
 
 `probe_history(params, model, recorder, n_steps)` is a pure JAX function of a dict of parameters
-(any subset of `PARAMETERS`), built on `dem.dynamics._run_blocks` (the jit-free scan over steps).
+(any subset of `PARAMETERS`), built on `dem.dynamics.run_chunk` (the jit-free scan over steps).
 The run is a `lax.scan` over chunks of `chunk` steps; with `checkpoint=True` each chunk is wrapped
 in `jax.checkpoint`, so reverse mode keeps only the integrator state at chunk boundaries and
 recomputes one chunk's per-step residuals at a time: memory grows with n_steps / chunk (plus one
@@ -51,17 +51,9 @@ def apply_parameters(model: dy.Model, params: dict) -> dy.Model:
 
 
 def coordinate_map(model: dy.Model, basis=None, u_ref=None):
-    """FullMap, or a ReducedMap whose mass comes from this model's (possibly traced) density.
-
-    The basis [3N, m] must already be valid (zero rows on prescribed DOFs, see
-    `reduced.rom.reduced_map`); it is not checked here because the check needs host values.
-    """
-    if basis is None:
-        return dy.full_map(model)
-    phi = jnp.asarray(basis)
-    mass = rom.reduced_mass(model, phi)
-    return rom.ReducedMap(basis=phi, u_ref=jnp.zeros(phi.shape[0]) if u_ref is None else jnp.asarray(u_ref),
-                          mass=mass, mass_inv=jnp.linalg.inv(mass), dof_mass=model.dof_masses())
+    """FullMap, or the ReducedMap of `basis` [3N, m] whose mass comes from this model's (possibly
+    traced) density (`reduced.rom.reduced_map`)."""
+    return dy.full_map(model) if basis is None else rom.reduced_map(model, basis, u_ref)
 
 
 def probe_recorder(model: dy.Model, probes) -> dy.Recorder:
@@ -90,7 +82,7 @@ def probe_history(params: dict, model: dy.Model, recorder: dy.Recorder, n_steps:
         state = replace(state, q=state.q + jnp.asarray(params["q0"]))
 
     def one_chunk(s):
-        s, _, recs = dy._run_blocks(model, cmap, recorder, k, 1, chunk, s)
+        s, _, recs = dy.run_chunk(model, cmap, recorder, k, 1, chunk, s)
         return s, recs["probe_displacement"]
 
     if checkpoint:

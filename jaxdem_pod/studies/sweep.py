@@ -4,9 +4,11 @@ A sweep member is a (model, coordinate map, state) triple that differs from the 
 some leaves: material parameters (any `CpmMaterial` field, e.g. the density of the plate sweep,
 experiments.md Application 2), the damping, the DOF masses of a `FullMap`, or the reduced masses
 / basis of a `ReducedMap` (paper Eqs. 20-22). `run_batch` stacks only the leaves that differ,
-vmaps `dynamics._run_blocks` over them (all other leaves are broadcast, so bonds, loads and the
-recorder stay single copies) and runs the same chunk schedule as `dynamics.simulate`: a Python loop
-over jitted chunks, with a NaN / blow-up check and a progress callback between chunks. The reduced
+vmaps `dynamics.run_chunk` over them (all other leaves are broadcast, so bonds, loads and the
+recorder stay single copies) and runs it through the one chunk driver of `dynamics.simulate`
+(`dem.driver.drive`): a Python loop over jitted chunks, with a NaN / blow-up check and a progress
+callback between chunks. The bonds run the law the model carries (the permanent-bond fast path
+where the bonds cannot break). The reduced
 model is the same scan with another coordinate map, so full-order and reduced sweeps share it.
 
 Late contacts: inside a vmapped scan a `cond` becomes a `select` that evaluates both branches, so
@@ -36,7 +38,6 @@ from __future__ import annotations
 
 import dataclasses
 import functools
-import time as _time
 from typing import Callable, Sequence
 
 import jax
@@ -44,8 +45,8 @@ import jax.numpy as jnp
 import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec as P
 
+from ..dem import cpm, driver
 from ..dem import dynamics as dy
-from ..dem import cpm
 from ..pytree import replace
 
 
@@ -118,14 +119,15 @@ def batch_mesh(devices=None) -> Mesh:
 
 @functools.lru_cache(maxsize=None)
 def _batched_fn(treedefs, axes_key, k: int, n_blocks: int, block: int):
-    """jit(vmap(_run_blocks)) for one set of in_axes (cached: axes are part of the trace)."""
+    """jit(vmap(run_chunk)) for one set of in_axes (cached: axes are part of the trace); each
+    member also returns its displacement field at the end of the chunk (the late-contact check)."""
     (m_def, c_def, s_def), (m_axes, c_axes, s_axes) = treedefs, axes_key
     m_axes = jax.tree.unflatten(m_def, list(m_axes))
     c_axes = jax.tree.unflatten(c_def, list(c_axes))
     s_axes = jax.tree.unflatten(s_def, list(s_axes))
 
     def member(model, cmap, recorder, state):
-        state, fields, recs = dy._run_blocks(model, cmap, recorder, k, n_blocks, block, state)
+        state, fields, recs = dy.run_chunk(model, cmap, recorder, k, n_blocks, block, state)
         u = jnp.where(model.free, cmap.displacement(state.q), model.loads.displacement(state.n * model.dt))
         return state, fields, recs, u
 
@@ -137,30 +139,63 @@ def _axes_key(axes) -> tuple:
     return tuple(jax.tree.leaves(axes, is_leaf=lambda x: x is None))
 
 
-@dataclasses.dataclass
-class BatchChunkInfo:
-    """Passed to the per-chunk callback: steps done of each member's run, wall and compile time (s)."""
+class _Batch(driver.ChunkedRun):
+    """The members stacked where they differ, one vmapped chunk for all of them."""
 
-    done: int
-    total: int
-    wall_time: float
-    compile_time: float
+    batched = True
+
+    def __init__(self, models, cmaps, recorder, k, candidates, mesh):
+        self.members, self.k, self.recorder = len(models), k, recorder
+        self.dts = [float(m.dt) for m in models]
+        self.model, m_axes = stack_members(models)
+        self.cmap, c_axes = stack_members(cmaps)
+        self.model, self.cmap = _shard(self.model, m_axes, mesh), _shard(self.cmap, c_axes, mesh)
+        self.mesh, self.candidates = mesh, candidates
+        self.defs = tuple(jax.tree.structure(t) for t in (self.model, self.cmap))
+        self.axes = (_axes_key(m_axes), _axes_key(c_axes))
+        self.u = None
+
+    def program(self, n_blocks, block, state):
+        s_axes = jax.tree.map(lambda _: 0, state)
+        fn = _batched_fn(self.defs + (jax.tree.structure(state),), self.axes + (_axes_key(s_axes),), self.k,
+                         n_blocks, block)
+
+        def lower():
+            compiled = fn.lower(self.model, self.cmap, self.recorder, state).compile()
+
+            def call(s):
+                s, fields, recs, self.u = compiled(self.model, self.cmap, self.recorder, s)
+                return s, fields, recs
+            return call
+        return (n_blocks, block), lower
+
+    def after(self, state, steps_done):
+        u = np.asarray(jax.device_get(self.u))
+        for i, cand in enumerate(self.candidates[: self.members]):
+            if cand is not None and cand.needs_rebuild(u[i]):
+                raise LateContactError(
+                    f"sweep member {i}: a sphere moved more than half the contact skin "
+                    f"({0.5 * cand.skin:.3e} m) by step {int(np.asarray(state.n)[i])}; a vmapped sweep does not "
+                    f"rebuild the late-contact list: run this member alone with dynamics.simulate(..., "
+                    f"contact_manager=...) or build the model with a larger skin")
+
+    def culprit(self, i, state):
+        return dy.culprit(self.cmap, jax.tree.map(lambda a: a[i], state))
 
 
 def run_batch(models: Sequence[dy.Model], cmaps: Sequence, states: Sequence[dy.State], n_steps: int,
               recorder: dy.Recorder, *, k: int = 1, chunk: int = 200, ke_limits: Sequence[float | None] | None = None,
-              on_chunk: Callable[[BatchChunkInfo], None] | None = None, candidates=None,
+              on_chunk: Callable[[dy.ChunkInfo], None] | None = None, candidates=None,
               devices=None) -> tuple[list[dy.State], list[dy.Recording], dict]:
     """Run every member (models[i], cmaps[i], states[i]) for n_steps steps of k * dt as one vmapped scan.
 
-    The chunk schedule, records and field schedule are those of `dynamics.simulate` (fields every
-    recorder.field_stride steps), so each member's result equals its own `simulate` run to
-    round-off. Between chunks: non-finite values or kinetic energy above ke_limits[i] (J) raise
-    `dynamics.SimulationBlowUp` naming the member; with `candidates` (a
-    `dem.contacts.ContactCandidates`, or one per member) a member that moved more than half the
-    skin raises `LateContactError`. `devices`: shard the batch over these devices (see the module
-    docstring); None runs on the default device. Returns the final states, the recordings and
-    timings {"wall_time_s", "compile_time_s"} of the whole batch.
+    The chunk loop is `dem.driver.drive`, as for `dynamics.simulate`, so each member's result
+    equals its own `simulate` run to round-off. Between chunks: non-finite values or kinetic
+    energy above ke_limits[i] (J) raise `dynamics.SimulationBlowUp` naming the member; with
+    `candidates` (a `dem.contacts.ContactCandidates`, or one per member) a member that moved more
+    than half the skin raises `LateContactError`. `devices`: shard the batch over these devices
+    (see the module docstring); None runs on the default device. Returns the final states, the
+    recordings and timings {"wall_time_s", "compile_time_s"} of the whole batch.
     """
     n = len(models)
     if not (n == len(cmaps) == len(states)) or n == 0:
@@ -169,57 +204,19 @@ def run_batch(models: Sequence[dy.Model], cmaps: Sequence, states: Sequence[dy.S
         raise ValueError(f"steps: must be >= 1 (got {n_steps})")
     mesh = batch_mesh(devices) if devices is not None else None
     pad = (-n) % (mesh.size if mesh is not None else 1)
-    members = [(m, c, s) for m, c, s in zip(models, cmaps, states)] + [(models[-1], cmaps[-1], states[-1])] * pad
-    model, m_axes = stack_members([m for m, _, _ in members])
-    cmap, c_axes = stack_members([c for _, c, _ in members])
+    members = list(zip(models, cmaps, states)) + [(models[-1], cmaps[-1], states[-1])] * pad
+    cands = list(candidates) if isinstance(candidates, (list, tuple)) else [candidates] * n
+    run = _Batch([m for m, _, _ in members], [c for _, c, _ in members], recorder, k, cands, mesh)
+    run.members = n  # padding members run but are neither checked nor returned
     # The state is carried through the scan, so every leaf gets a batch axis.
     state = _stack_state([s for _, _, s in members])
-    s_axes = jax.tree.map(lambda _: 0, state)
-    model, cmap, state = _shard(model, m_axes, mesh), _shard(cmap, c_axes, mesh), _shard(state, s_axes, mesh)
-    m_def, c_def, s_def = (jax.tree.structure(t) for t in (model, cmap, state))
-    m_key, c_key, s_key = (_axes_key(a) for a in (m_axes, c_axes, s_axes))
-    dt = [float(m.dt) for m in models]
-    ke_limits = list(ke_limits) if ke_limits is not None else [None] * n
-    cands = candidates if isinstance(candidates, (list, tuple)) else [candidates] * n
-
-    parts: list[list[dy.Recording]] = [[] for _ in range(n)]
-    done = 0
-    wall = comp = 0.0
-    compiled: dict = {}
-    for n_blocks, block in dy.chunk_schedule(n_steps, recorder.field_stride, chunk):
-        if (n_blocks, block) not in compiled:
-            t0 = _time.perf_counter()
-            fn = _batched_fn((m_def, c_def, s_def), (m_key, c_key, s_key), k, n_blocks, block)
-            compiled[(n_blocks, block)] = fn.lower(model, cmap, recorder, state).compile()
-            comp += _time.perf_counter() - t0
-        t0 = _time.perf_counter()
-        n_first = np.asarray(jax.device_get(state.n))
-        new_state, fields, recs, u = compiled[(n_blocks, block)](model, cmap, recorder, state)
-        recs, fields, u = jax.device_get((recs, fields, u))
-        wall += _time.perf_counter() - t0
-        m = n_blocks * block
-        for i in range(n):
-            steps = int(n_first[i]) + k * np.arange(m)
-            rec_i = {key: np.asarray(val[i]) for key, val in recs.items()}
-            bad = dy._first_bad_step(rec_i, steps, ke_limits[i])
-            if bad is not None:
-                raise dy.SimulationBlowUp(
-                    f"sweep member {i}: simulation blew up at step {bad} (t = {bad * dt[i]:.6e} s): non-finite "
-                    f"values or kinetic energy above {ke_limits[i]} J",
-                    bad, bad * dt[i], dy.Recording.concatenate(parts[i]) if parts[i] else None)
-            if cands[i] is not None and cands[i].needs_rebuild(u[i]):
-                raise LateContactError(
-                    f"sweep member {i}: a sphere moved more than half the contact skin "
-                    f"({0.5 * cands[i].skin:.3e} m) by step {steps[-1] + k}; a vmapped sweep does not rebuild the "
-                    f"late-contact list: run this member alone with dynamics.simulate(..., contact_manager=...) "
-                    f"or build the model with a larger skin")
-            parts[i].append(dy.Recording.from_records(rec_i, fields[i], int(n_first[i]), k, dt[i], n_blocks, block))
-        state = new_state
-        done += m
-        if on_chunk is not None:
-            on_chunk(BatchChunkInfo(done=done, total=n_steps, wall_time=wall, compile_time=comp))
+    state = _shard(state, jax.tree.map(lambda _: 0, state), mesh)
+    limits = list(ke_limits) if ke_limits is not None else [None] * n
+    state, recordings, timings = driver.drive(run, state, n_steps, recorder.field_stride, chunk=chunk,
+                                              ke_limits=limits, on_chunk=on_chunk,
+                                              label=lambda i: f"sweep member {i}: ")
     finals = [jax.tree.map(lambda a, i=i: a[i], state) for i in range(n)]
-    return finals, [dy.Recording.concatenate(p) for p in parts], {"wall_time_s": wall, "compile_time_s": comp}
+    return finals, recordings, timings
 
 
 def _stack_state(states: Sequence[dy.State]) -> dy.State:

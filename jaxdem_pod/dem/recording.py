@@ -1,0 +1,98 @@
+"""Host-side records of a run and the errors a run reports (numpy, SI units)."""
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+
+@dataclasses.dataclass
+class Recording:
+    """Host-side records of a run, every step unless stated (numpy, SI)."""
+
+    steps: np.ndarray  # [n] base-dt step index of each record
+    time: np.ndarray  # [n] s
+    probe_displacement: np.ndarray  # [n, P, 3] m
+    probe_velocity: np.ndarray  # [n, P, 3] m/s
+    probe_acceleration: np.ndarray  # [n, P, 3] m/s^2
+    kinetic_energy: np.ndarray  # [n] J
+    group_force: np.ndarray  # [n, G, 3] N
+    damage: np.ndarray  # [n, 3]: mean bond omega, max bond omega, live late contacts
+    bond_energy: np.ndarray | None  # [n] J
+    fields: np.ndarray  # [F, 3N] m
+    field_steps: np.ndarray  # [F]
+    sphere_damage: np.ndarray | None = None  # [F, N] mean bond damage per sphere at the field frames
+
+    FRAME_FIELDS = ("fields", "field_steps", "sphere_damage")
+
+    def _select(self, keep_steps, keep_frames) -> "Recording":
+        def pick(name):
+            value = getattr(self, name)
+            return None if value is None else value[keep_frames if name in self.FRAME_FIELDS else keep_steps]
+        return Recording(**{f.name: pick(f.name) for f in dataclasses.fields(Recording)})
+
+    def subsample_fields(self, stride: int) -> "Recording":
+        """The same recording with field frames (and their damage) kept only at steps that are
+        multiples of stride."""
+        return self._select(slice(None), self.field_steps % stride == 0)
+
+    def before(self, step: int) -> "Recording":
+        """The records of the steps before `step` (and the field frames before it)."""
+        return self._select(self.steps < step, self.field_steps < step)
+
+    @staticmethod
+    def from_records(recs: dict, fields, n_first: int, k: int, dt: float, n_blocks: int, block: int) -> "Recording":
+        """A chunk's host-side records (the per-step dict of `dynamics.leapfrog_step`, the block
+        fields of `dynamics.run_chunk`), starting at base step n_first with steps of k base steps
+        of dt (s)."""
+        steps = n_first + k * np.arange(n_blocks * block)
+        return Recording(
+            steps=steps, time=steps * dt, probe_displacement=recs["probe_displacement"],
+            probe_velocity=recs["probe_velocity"], probe_acceleration=recs["probe_acceleration"],
+            kinetic_energy=recs["kinetic_energy"], group_force=recs["group_force"], damage=recs["damage"],
+            bond_energy=recs.get("bond_energy"), fields=np.asarray(fields),
+            field_steps=n_first + k * block * np.arange(n_blocks), sphere_damage=recs.get("sphere_damage_frames"),
+        )
+
+    @staticmethod
+    def concatenate(parts: list["Recording"]) -> "Recording":
+        def cat(name):
+            vals = [getattr(p, name) for p in parts]
+            return None if vals[0] is None else np.concatenate(vals)
+        return Recording(**{f.name: cat(f.name) for f in dataclasses.fields(Recording)})
+
+    def first_bad_step(self, ke_limit: float | None = None) -> int | None:
+        """The first step whose records are non-finite or whose kinetic energy exceeds ke_limit (J)."""
+        bad = ~np.isfinite(self.kinetic_energy) | ~np.isfinite(self.probe_displacement).all(axis=(1, 2))
+        if ke_limit is not None:
+            bad |= self.kinetic_energy > ke_limit
+        hits = np.flatnonzero(bad)
+        return None if hits.size == 0 else int(self.steps[hits[0]])
+
+
+class SimulationBlowUp(RuntimeError):
+    """The run produced non-finite values or runaway kinetic energy; `recording` holds what was
+    computed before the first bad step, `step` that step, `culprit` the first offending DOF."""
+
+    def __init__(self, message, step, time, recording, culprit: str = ""):
+        super().__init__(message)
+        self.step, self.time, self.recording, self.culprit = step, time, recording, culprit
+
+
+@dataclasses.dataclass
+class ChunkInfo:
+    """Passed to the per-chunk callback (progress bars, checkpoints): steps of this run completed,
+    the state after the chunk (stacked over members for a batch), this chunk's recording of each
+    member, and the wall and compile time so far (s)."""
+
+    done: int
+    total: int
+    state: object
+    recordings: list[Recording]
+    wall_time: float
+    compile_time: float
+
+    @property
+    def recording(self) -> Recording:
+        """The chunk's recording of a single run."""
+        return self.recordings[0]
