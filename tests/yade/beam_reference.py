@@ -6,6 +6,10 @@
 #     undamped  Application 1, case (i):  sinusoidal drive, damping 0     -> yade_beam_undamped.npz
 #     damped    Application 1, case (ii): sinusoidal drive, damping 0.3   -> yade_beam_damped.npz
 #     tension   Application 3, tension:   end pulled at 0.15/s * 0.4 m    -> yade_beam_tension.npz
+#     compression_rot  Application 3 with rotations free, compression: end pushed at 0.5/s * 0.4 m,
+#               4000 steps                                             -> yade_beam_compression_rot.npz
+#     tension_rot      Application 3 with rotations free, tension (as `tension`, rotations free)
+#                                                                      -> yade_beam_tension_rot.npz
 #     timing    wall time per step of case (i) with no Python engine in the loop (prints only)
 # The case can also be given as the environment variable BEAM_CASE.
 # --drive says where the driven spheres' velocity for step n is written (see the engine list):
@@ -15,8 +19,16 @@
 # velocity that Ig2_Sphere_Sphere_ScGeom uses for the shear increment of bonds to driven spheres.
 # yade passes everything after the script name on to sys.argv.
 #
-# Everything is translation-only: every body has its rotations blocked ('XYZ'), so YADE runs the
-# same 3-DOF model as the JAX port.
+# The cases without `_rot` are translation-only: every body has its rotations blocked ('XYZ'), so
+# YADE runs the same 3-DOF model as the JAX port. The `_rot` cases run YADE's default: the free
+# spheres have all 6 DOFs free (docs/rotations.md); the prescribed spheres (both ends) have
+# translations AND rotations prescribed ('xyzXYZ', angular velocity 0).
+# Diagnostics (docs/rotations.md, the kinetic-energy blow-up of compression_rot):
+#     --steps N        run N steps instead of the case's default; no fixture is written unless --out
+#     --diag FILE      also write FILE (npz): every 10th step each sphere's translational and
+#                      rotational kinetic energy, every step the state of the --watch spheres, and
+#                      at the end each sphere's contacts
+#     --watch I,J,...  CSV indices of the spheres whose state --diag records every step
 
 import math
 import os
@@ -48,6 +60,7 @@ AMPLITUDE, FREQUENCY = 8.0e-5, 2.5e3  # sinusoidal drive (Application 1)
 N_STEPS_BEAM = 6000
 TENSION_RATE, BEAM_LENGTH, BEAM_RADIUS = 0.15, 0.4, 0.02241
 N_STEPS_TENSION = 3300
+COMPRESSION_RATE, N_STEPS_COMPRESSION = 0.5, 4000  # experiments/uniaxial_compression.toml, 4000 steps (issue #18)
 CROSS_SECTION = math.pi * BEAM_RADIUS**2
 
 CASES = {
@@ -55,31 +68,46 @@ CASES = {
     "damped": dict(damping=0.3, load="sine", steps=N_STEPS_BEAM, out="yade_beam_damped.npz"),
     "tension": dict(damping=0.0, load="tension", steps=N_STEPS_TENSION, out="yade_beam_tension.npz"),
     "timing": dict(damping=0.0, load="harmonic", steps=2000, out=None),
+    "compression_rot": dict(damping=0.0, load="compression", steps=N_STEPS_COMPRESSION,
+                            out="yade_beam_compression_rot.npz", rotations=True),
+    "tension_rot": dict(damping=0.0, load="tension", steps=N_STEPS_TENSION, out="yade_beam_tension_rot.npz",
+                        rotations=True),
 }
+UNIAXIAL = ("tension", "compression")
 
 
 def parse_args(argv):
     case = os.environ.get("BEAM_CASE")
-    out, drive_at = None, "first"
+    out, drive_at, steps, diag, watch = None, "first", None, None, []
     args = list(argv[1:])
     while args:
         a = args.pop(0)
         if a == "--out":
             out = args.pop(0)
+        elif a == "--steps":
+            steps = int(args.pop(0))
+        elif a == "--diag":
+            diag = args.pop(0)
+        elif a == "--watch":
+            watch = [int(i) for i in args.pop(0).split(",") if i]
         elif a == "--drive":
             drive_at = args.pop(0)
         else:
             case = a
     if case not in CASES:
-        raise SystemExit("usage: yade -n -x beam_reference.py {%s} [--out FILE] [--drive first|beforeNewton]"
+        raise SystemExit("usage: yade -n -x beam_reference.py {%s} [--out FILE] [--drive first|beforeNewton] "
+                         "[--steps N] [--diag FILE] [--watch I,J,...]"
                          % "|".join(CASES))
     if drive_at not in ("first", "beforeNewton"):
         raise SystemExit("--drive must be 'first' or 'beforeNewton'")
-    return case, out, drive_at
+    return case, out, drive_at, steps, diag, watch
 
 
-CASE, OUT, DRIVE_AT = parse_args(sys.argv)
-CFG = CASES[CASE]
+CASE, OUT, DRIVE_AT, STEPS, DIAG, WATCH = parse_args(sys.argv)
+CFG = dict(CASES[CASE])
+if STEPS is not None:
+    CFG["steps"] = STEPS
+ROTATIONS = CFG.get("rotations", False)
 
 # ---------------------------------------------------------------------------------------------
 # Specimen
@@ -94,7 +122,8 @@ ids = [O.bodies.append(utils.sphere(tuple(c), float(r), material=mat)) for c, r 
 # Body ids must equal CSV row indices: the fixtures index spheres in CSV order.
 assert ids == list(range(N))
 for b in O.bodies:
-    b.state.blockedDOFs = "XYZ"  # no rotations anywhere
+    # translation-only cases: no rotations anywhere; _rot cases: everything free (YADE's default)
+    b.state.blockedDOFs = "" if ROTATIONS else "XYZ"
 
 fixed = np.nonzero(np.abs(X0[:, 1] + Y_END) <= END_TOL)[0]
 driven = np.nonzero(np.abs(X0[:, 1] - Y_END) <= END_TOL)[0]
@@ -103,6 +132,7 @@ for i in np.concatenate([fixed, driven]):
     # pos += dt * vel, which is how the prescribed motion is imposed.
     O.bodies[int(i)].state.blockedDOFs = "xyzXYZ"
     O.bodies[int(i)].state.vel = Vector3(0, 0, 0)
+    O.bodies[int(i)].state.angVel = Vector3(0, 0, 0)  # prescribed: no spin
 
 probe = int(np.argmin(np.linalg.norm(X0 - PROBE_TARGET, axis=1)))
 assert probe not in set(fixed) | set(driven)
@@ -130,6 +160,8 @@ def end_displacement(t):
     """Prescribed displacement u(t) of the driven end (rigid, all three components)."""
     if CFG["load"] == "tension":
         return Vector3(0.0, TENSION_RATE * BEAM_LENGTH * t, 0.0)
+    if CFG["load"] == "compression":
+        return Vector3(0.0, -COMPRESSION_RATE * BEAM_LENGTH * t, 0.0)
     return Vector3(0.0, 0.0, AMPLITUDE * math.sin(2.0 * math.pi * FREQUENCY * t))
 
 
@@ -151,8 +183,17 @@ NS = CFG["steps"]
 rec_disp = np.zeros((NS, 3))
 rec_vel = np.zeros((NS, 3))
 rec_ke = np.zeros(NS)
-rec_fy = np.zeros(NS)  # tension only: y force on the moving spheres in step n (from x^n)
-rec_end_disp = np.zeros(NS)  # tension only: mean y displacement of the moving spheres, x^{n+1}
+rec_fy = np.zeros(NS)  # tension/compression only: y force on the moving spheres in step n (from x^n)
+rec_end_disp = np.zeros(NS)  # tension/compression only: mean y displacement of the moving spheres, x^{n+1}
+rec_ke_rot = np.zeros(NS)  # _rot cases: 0.5 sum I |w^{n+1/2}|^2 (spheres: I = 2/5 m r^2, isotropic)
+rec_angvel = np.zeros((NS, 3))  # _rot cases: probe angular velocity w^{n+1/2}
+INERTIA = np.array([b.state.inertia[0] for b in O.bodies])
+DIAG_STRIDE = 10
+if DIAG:
+    diag_ke_t = np.zeros((NS // DIAG_STRIDE + 1, N), np.float32)
+    diag_ke_r = np.zeros((NS // DIAG_STRIDE + 1, N), np.float32)
+    diag_watch = {k: np.zeros((NS, len(WATCH), 3)) for k in ("pos", "vel", "angVel", "force", "torque")}
+    diag_ncontacts = np.zeros((NS, len(WATCH)), np.int32)
 probe_x0 = Vector3(*X0[probe])
 bodies_list = list(O.bodies)
 
@@ -165,7 +206,20 @@ def record():
     # utils.kineticEnergy() skips non-dynamic bodies (all DOFs blocked), but the fixtures want
     # the kinetic energy of ALL spheres, driven ones included, so sum it here.
     rec_ke[n] = 0.5 * sum(b.state.mass * b.state.vel.squaredNorm() for b in bodies_list)
-    if CFG["load"] == "tension":
+    if DIAG:
+        if n % DIAG_STRIDE == 0:
+            diag_ke_t[n // DIAG_STRIDE] = [0.5 * b.state.mass * b.state.vel.squaredNorm() for b in bodies_list]
+            diag_ke_r[n // DIAG_STRIDE] = [0.5 * b.state.inertia[0] * b.state.angVel.squaredNorm() for b in bodies_list]
+        for w, i in enumerate(WATCH):
+            sw = O.bodies[i].state
+            for key, val in (("pos", sw.pos), ("vel", sw.vel), ("angVel", sw.angVel), ("force", O.forces.f(i)),
+                             ("torque", O.forces.t(i))):
+                diag_watch[key][n, w] = tuple(val)
+            diag_ncontacts[n, w] = sum(1 for I in O.bodies[i].intrs() if I.isReal)
+    if ROTATIONS:
+        rec_angvel[n] = tuple(st.angVel)
+        rec_ke_rot[n] = 0.5 * sum(b.state.inertia[0] * b.state.angVel.squaredNorm() for b in bodies_list)
+    if CFG["load"] in UNIAXIAL:
         # O.forces still holds this step's forces, computed by the InteractionLoop from x^n.
         rec_fy[n] = sum(O.forces.f(i)[1] for i in driven_ids)
         rec_end_disp[n] = sum(O.bodies[i].state.pos[1] for i in driven_ids) / len(driven_ids) \
@@ -187,8 +241,8 @@ newton = NewtonIntegrator(damping=CFG["damping"])
 drive_runner = PyRunner(command="drive()", iterPeriod=1, initRun=True, label="driveRunner")
 record_runner = PyRunner(command="record()", iterPeriod=1, initRun=True, label="recordRunner")
 
-if CFG["load"] in ("sine", "tension"):
-    # The tension end also goes through drive() (velocity ~ constant 0.06 m/s): this keeps its
+if CFG["load"] in ("sine",) + UNIAXIAL:
+    # The uniaxial end also goes through drive() (velocity ~ constant, +0.06 or -0.2 m/s): this keeps its
     # position exact instead of accumulating pos += dt v round-off, and lets --drive apply to it.
     if DRIVE_AT == "first":
         # As asked: the velocity for step n is written before the InteractionLoop of step n.
@@ -290,7 +344,47 @@ else:
         "fixtures. Max moving-end position error at the end %.2e m. Bonds at step 0: %d. %s. Command: %s"
         % (TENSION_RATE * BEAM_LENGTH, DRIVE_WHERE, NS, DT, drive_err, n_bonds, version, command))
     arrays = dict(stress=stress, strain=strain, force_y=rec_fy, probe_displacement=rec_disp)
+    if ROTATIONS:
+        rate = (TENSION_RATE if CFG["load"] == "tension" else -COMPRESSION_RATE) * BEAM_LENGTH
+        meta = (
+            "Application 3 with rotations free, %s: the spheres with |y - 0.2| <= 7e-3 move rigidly with "
+            "v = (0, %g, 0) m/s and no spin (blockedDOFs 'xyzXYZ', angVel 0; a PyRunner placed %s sets vel = "
+            "(x0 + u(t_{n+1}) - pos)/dt in step n); the spheres with |y + 0.2| <= 7e-3 are fixed ('xyzXYZ', v = 0, "
+            "angVel 0); every other sphere has all 6 DOFs free (YADE's default; inertia 2/5 m r^2). Damping 0, "
+            "%d steps, dt %.4e s. stress[n] = sum over the moving spheres of O.forces.f(id)[1] in step n divided "
+            "by pi 0.02241^2, raw sign (NEGATIVE in tension, POSITIVE in compression: the specimen pushes the end "
+            "back); force_y the same sum in N; from positions x^n, before that step's Newton update. strain[n] = "
+            "end displacement at x^n / 0.4 = n v dt / 0.4, aligned with stress (negative in compression). "
+            "probe_displacement[n] = pos - pos0 of the probe after step n (t_{n+1}); probe_angular_velocity[n] its "
+            "w^{n+1/2}; kinetic_energy[n] = 0.5 sum m |v^{n+1/2}|^2 and rotational_kinetic_energy[n] = "
+            "0.5 sum I |w^{n+1/2}|^2 over all %d spheres (prescribed ones included). Max moving-end position error "
+            "at the end %.2e m. Bonds at step 0: %d. %s. Command: %s"
+            % (CFG["load"], rate, DRIVE_WHERE, NS, DT, N, drive_err, n_bonds, version, command))
+        arrays.update(kinetic_energy=rec_ke, rotational_kinetic_energy=rec_ke_rot, probe_angular_velocity=rec_angvel)
 
+if DIAG:
+    contacts_end = np.zeros(N, np.int64)
+    bonds_end = np.zeros(N, np.int64)
+    omega_sum = np.zeros(N)
+    for I in O.interactions:
+        if not I.isReal:
+            continue
+        for i in (I.id1, I.id2):
+            contacts_end[i] += 1
+            if I.phys.isCohesive:
+                bonds_end[i] += 1
+                omega_sum[i] += I.phys.omega
+    np.savez_compressed(DIAG, steps=np.arange(0, NS, DIAG_STRIDE), ke_trans=diag_ke_t[:len(range(0, NS, DIAG_STRIDE))],
+                        ke_rot=diag_ke_r[:len(range(0, NS, DIAG_STRIDE))], watch=np.array(WATCH, np.int64),
+                        watch_ncontacts=diag_ncontacts, contacts_end=contacts_end, bonds_end=bonds_end,
+                        mean_omega_end=omega_sum / np.maximum(bonds_end, 1), mass=MASS, inertia=INERTIA,
+                        stress=rec_fy / CROSS_SECTION, ke_total_trans=rec_ke, ke_total_rot=rec_ke_rot,
+                        **{"watch_" + k: v for k, v in diag_watch.items()})
+    print("wrote diagnostics %s" % DIAG)
+
+if STEPS is not None and OUT is None:
+    print("--steps without --out: no fixture written")
+    sys.exit(0)
 out = OUT or os.path.join(FIXTURES, CFG["out"])
 os.makedirs(os.path.dirname(os.path.abspath(out)), exist_ok=True)
 np.savez_compressed(out, meta=np.array(meta), **arrays, **common)
