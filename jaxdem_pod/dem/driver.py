@@ -8,6 +8,7 @@ and called, what is checked after it) is a `ChunkedRun`.
 """
 from __future__ import annotations
 
+import collections
 import time as _time
 from typing import Callable, Hashable
 
@@ -16,7 +17,19 @@ import numpy as np
 
 from .recording import ChunkInfo, Recording, SimulationBlowUp
 
-__all__ = ["ChunkedRun", "ChunkInfo", "Recording", "SimulationBlowUp", "chunk_schedule", "drive"]
+__all__ = ["ChunkedRun", "ChunkInfo", "Recording", "SimulationBlowUp", "chunk_schedule", "drive", "signature"]
+
+# Compiled chunk programs, shared by every run of a process: the stretches of an adaptive run, the
+# cases of an experiment and the tests reuse one program per shape instead of compiling per call.
+_COMPILED: collections.OrderedDict = collections.OrderedDict()
+_COMPILED_MAX = 64
+
+
+def signature(*trees) -> tuple:
+    """What a compiled program depends on besides values: tree structures (static fields
+    included), leaf shapes and dtypes."""
+    leaves, treedef = jax.tree.flatten(trees)
+    return treedef, tuple((np.shape(x), np.dtype(getattr(x, "dtype", None) or np.result_type(x)).str) for x in leaves)
 
 
 def chunk_schedule(n_steps: int, field_stride: int, chunk: int):
@@ -42,8 +55,10 @@ class ChunkedRun:
     """How one run, or a batch of runs advanced together, takes a chunk: what `drive` needs.
 
     Subclasses give `members`, the per-member time step `dts` (s) and step multiple `k`, and
-    `program(n_blocks, block, state) -> (cache key, lower)`: `lower()` compiles a callable
-    state -> (state, fields, records) whose outputs have a leading member axis when `batched`.
+    `program(n_blocks, block, state) -> (cache key, lower)`: `lower()` compiles the chunk, and
+    `call(compiled, state) -> (state, fields, records)` runs it on this run's data (outputs with a
+    leading member axis when `batched`); the key identifies the compiled program among all runs
+    of the process (`signature`), so it must not depend on the run's values.
     `before` may replace the state (and the run's own model) before a chunk, `after` checks the
     chunk's result, `culprit(i, state)` names the first offending coordinate of member i.
     """
@@ -59,6 +74,9 @@ class ChunkedRun:
     def program(self, n_blocks: int, block: int, state) -> tuple[Hashable, Callable]:
         raise NotImplementedError
 
+    def call(self, compiled, state):
+        raise NotImplementedError
+
     def after(self, state, steps_done: int) -> None:
         return None
 
@@ -70,7 +88,8 @@ def drive(run: ChunkedRun, state, n_steps: int, field_stride: int, *, chunk: int
           ke_limits=None, on_chunk: Callable[[ChunkInfo], None] | None = None,
           label: Callable[[int], str] | None = None) -> tuple[object, list[Recording], dict]:
     """The chunk loop of every run: `chunk_schedule` chunks of about `chunk` steps, each compiled
-    once per shape (compilation timed apart from the run), records converted to `Recording`s, and
+    once per program key in the process (compilation timed apart from the run; a program compiled
+    by an earlier run costs nothing), records converted to `Recording`s, and
     between chunks (never inside the scan): non-finite values or kinetic energy above
     ke_limits[i] (J) stop the run with SimulationBlowUp carrying member i's records before the bad
     step (its message starts with label(i)); `run.after` may raise its own errors; `on_chunk` sees progress.
@@ -79,17 +98,20 @@ def drive(run: ChunkedRun, state, n_steps: int, field_stride: int, *, chunk: int
     limits = list(ke_limits) if ke_limits is not None else [None] * run.members
     done = 0
     wall = comp = 0.0
-    compiled: dict = {}
     for n_blocks, block in chunk_schedule(n_steps, field_stride, chunk):
         state = run.before(state)
         key, lower = run.program(n_blocks, block, state)
-        if key not in compiled:
+        if key in _COMPILED:
+            _COMPILED.move_to_end(key)
+        else:
             t0 = _time.perf_counter()
-            compiled[key] = lower()
+            _COMPILED[key] = lower()
             comp += _time.perf_counter() - t0
+            if len(_COMPILED) > _COMPILED_MAX:
+                _COMPILED.popitem(last=False)
         t0 = _time.perf_counter()
         n_first = np.atleast_1d(np.asarray(jax.device_get(state.n)))
-        new_state, fields, recs = compiled[key](state)
+        new_state, fields, recs = run.call(_COMPILED[key], state)
         recs, fields = jax.device_get((recs, fields))
         wall += _time.perf_counter() - t0
         if not run.batched:

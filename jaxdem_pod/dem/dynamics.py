@@ -24,7 +24,7 @@ from ..pytree import pytree_dataclass, static_field
 from . import cpm
 from . import slots as sl
 from .loads import PrescribedMotion
-from .driver import ChunkedRun, ChunkInfo, Recording, SimulationBlowUp, drive
+from .driver import ChunkedRun, ChunkInfo, Recording, SimulationBlowUp, drive, signature
 
 __all__ = ["Model", "State", "CoordinateMap", "FullMap", "full_map", "Recorder", "make_recorder", "internal_force",
            "prescribed_motion", "force_inputs", "step_force", "leapfrog_step", "run_chunk", "simulate", "initial_state",
@@ -149,17 +149,19 @@ class Recorder:
     """What the scan records. probe_dofs: [P, 3] DOF indices of the probe spheres; groups: [G, N]
     0/1 weights of sphere groups whose received bond force is recorded (reactions, N);
     field_stride: displacement fields are kept every field_stride steps; sphere_damage: also keep,
-    at the same frames, each sphere's mean bond damage omega (for ParaView)."""
+    at the same frames, each sphere's mean bond damage omega (for ParaView); slot_forces: also keep
+    every step's force of every slot (bonds, then contacts; training data of hyper-reduction)."""
 
     probe_dofs: jax.Array
     groups: jax.Array
     field_stride: int = static_field(default=10)
     energy: bool = static_field(default=True)
     sphere_damage: bool = static_field(default=False)
+    slot_forces: bool = static_field(default=False)
 
 
 def make_recorder(n_spheres: int, probes=(), groups=(), field_stride: int = 10, energy: bool = True,
-                  sphere_damage: bool = False) -> Recorder:
+                  sphere_damage: bool = False, slot_forces: bool = False) -> Recorder:
     probes = np.asarray(probes, np.int64).reshape(-1)
     if probes.size and (probes.min() < 0 or probes.max() >= n_spheres):
         raise ValueError(f"probe: sphere index out of range 0..{n_spheres - 1} (got {probes.tolist()})")
@@ -175,7 +177,7 @@ def make_recorder(n_spheres: int, probes=(), groups=(), field_stride: int = 10, 
         raise ValueError(f"field_stride: must be >= 1 (got {field_stride})")
     return Recorder(probe_dofs=jnp.asarray(3 * probes[:, None] + np.arange(3)[None, :], jnp.int32),
                     groups=jnp.asarray(w), field_stride=int(field_stride), energy=energy,
-                    sphere_damage=sphere_damage)
+                    sphere_damage=sphere_damage, slot_forces=slot_forces)
 
 
 def contact_constants(model: Model) -> cpm.ContactConstants:
@@ -277,6 +279,8 @@ def leapfrog_step(model: Model, cmap, recorder: Recorder, k: int, state: State):
         "damage": jnp.stack([jnp.mean(out_b.omega), jnp.max(out_b.omega),
                              jnp.sum(out_c.active).astype(jnp.float64)]),
     }
+    if recorder.slot_forces:
+        rec["slot_forces"] = jnp.concatenate([sl.stack3(out_b.force), sl.stack3(out_c.force)])
     if recorder.energy:
         const = contact_constants(model)
         rec["bond_energy"] = (jnp.sum(cpm.elastic_energy(const, model.bonds, bonds, out_b))
@@ -360,12 +364,12 @@ class _Single(ChunkedRun):
         return state
 
     def program(self, n_blocks, block, state):
-        key = (n_blocks, block, jax.tree.structure(self.model), tuple(np.shape(x) for x in jax.tree.leaves(self.model)))
+        key = ("single", self.k, n_blocks, block, signature(self.model, self.cmap, self.recorder, state))
+        return key, lambda: run_chunk_jit.lower(self.model, self.cmap, self.recorder, self.k, n_blocks, block,
+                                                state).compile()
 
-        def lower():
-            fn = run_chunk_jit.lower(self.model, self.cmap, self.recorder, self.k, n_blocks, block, state).compile()
-            return lambda s: fn(self.model, self.cmap, self.recorder, s)
-        return key, lower
+    def call(self, compiled, state):
+        return compiled(self.model, self.cmap, self.recorder, state)
 
     def culprit(self, i, state):
         return culprit(self.cmap, state)

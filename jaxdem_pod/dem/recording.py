@@ -22,6 +22,7 @@ class Recording:
     fields: np.ndarray  # [F, 3N] m
     field_steps: np.ndarray  # [F]
     sphere_damage: np.ndarray | None = None  # [F, N] mean bond damage per sphere at the field frames
+    slot_forces: np.ndarray | None = None  # [n, S, 3] N: force on sphere i of every slot (bonds, then contacts)
 
     FRAME_FIELDS = ("fields", "field_steps", "sphere_damage")
 
@@ -52,6 +53,7 @@ class Recording:
             kinetic_energy=recs["kinetic_energy"], group_force=recs["group_force"], damage=recs["damage"],
             bond_energy=recs.get("bond_energy"), fields=np.asarray(fields),
             field_steps=n_first + k * block * np.arange(n_blocks), sphere_damage=recs.get("sphere_damage_frames"),
+            slot_forces=recs.get("slot_forces"),
         )
 
     @staticmethod

@@ -31,6 +31,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import time
 from typing import Callable
 
 import jax.numpy as jnp
@@ -38,7 +39,7 @@ import numpy as np
 
 from ..dem import dynamics as dy
 from ..pytree import replace
-from . import pod, rom
+from . import hyper, pod, rom
 
 # simulate(model, cmap, state, n_steps, recorder, label, k=1) -> (state, recording, timings); the app
 # passes its runner's `Context.simulate` (progress, blow-up guard), the default is `dy.simulate`.
@@ -166,12 +167,14 @@ def _with_stride(recorder: dy.Recorder, stride: int) -> dy.Recorder:
 
 
 class _Runner:
-    """Bookkeeping shared by the schedules: phases, switches, records and timings."""
+    """Bookkeeping shared by the schedules: phases, switches, records and timings; with
+    `hyper_reduction` (a `hyper_stretch.HyperStretches`) the reduced stretches run on its sampled
+    sub-models."""
 
     def __init__(self, model, state, recorder, simulate, n_modes, label, lifting=None, max_step_multiple=1,
-                 safety=0.9):
+                 safety=0.9, hyper_reduction=None):
         self.model, self.state, self.recorder = model, state, recorder
-        self.lifting = lifting
+        self.lifting, self.hyper = lifting, hyper_reduction
         self.max_step_multiple, self.safety = int(max_step_multiple), safety
         self.k = 1  # base steps per reduced step of the current basis
         self.simulate, self.n_modes, self.label = simulate, n_modes, label
@@ -181,23 +184,23 @@ class _Runner:
         self.switches: list[Switch] = []
         self.bases: list[pod.Basis] = []
         self.reduced_bases: list[np.ndarray] = []
-        self.timings = {"wall_time_s": 0.0, "compile_time_s": 0.0}
+        self.timings = {"wall_time_s": 0.0, "compile_time_s": 0.0, "update_time_s": 0.0}
         self.rmap = None  # the reduced map while in reduced order
+        self.stretch = None  # the hyper-reduced stretch under way
+        self._stretch_parts = 0
 
     @property
     def step(self) -> int:
         return int(self.state.n)
 
-    def _run(self, cmap, n_steps, stride, order, n_modes, k=1):
-        """n_steps base steps taken k at a time; stride: base steps between field records."""
+    def _run(self, model, cmap, recorder, n_steps, order, n_modes, k=1):
+        """n_steps base steps taken k at a time with `recorder` (its stride in integrator steps)."""
         start = self.step
-        state, rec, timings = self.simulate(self.model, cmap, self.state, n_steps // k,
-                                            _with_stride(self.recorder, stride // k), f"{self.label}/{order}@{start}",
-                                            k=k)
-        for key in self.timings:
+        state, rec, timings = self.simulate(model, cmap, self.state, n_steps // k, recorder,
+                                            f"{self.label}/{order}@{start}", k=k)
+        for key in ("wall_time_s", "compile_time_s"):
             self.timings[key] += float(timings.get(key, 0.0))
         self.state = state
-        self.parts.append(rec)
         if self.phases and self.phases[-1].order == order and self.phases[-1].n_modes == n_modes \
                 and self.phases[-1].k == k and self.phases[-1].start + self.phases[-1].steps == start:
             last = self.phases[-1]
@@ -206,22 +209,43 @@ class _Runner:
             self.phases.append(Phase(order, start, n_steps, n_modes, k))
         return rec
 
+    def _leave(self) -> None:
+        if self.rmap is None:
+            return
+        t0 = time.perf_counter()
+        if self.stretch is not None:
+            self.state = self.hyper.leave(self.stretch, self.rmap, self.state)
+            if self.recorder.sphere_damage:
+                # Within a hyper-reduced stretch the unsampled bonds are frozen: their frames get
+                # the damage the stretch ends with (damage only grows, so this bounds it above).
+                damage = np.asarray(dy.sphere_damage(self.model, self.state.bonds))
+                for i in range(self._stretch_parts, len(self.parts)):
+                    p = self.parts[i]
+                    self.parts[i] = dataclasses.replace(p, sphere_damage=np.tile(damage, (p.field_steps.size, 1)))
+            self.stretch = None
+        self.state, sw = leave_reduced(self.model, self.rmap, self.state)
+        self.timings["update_time_s"] += time.perf_counter() - t0
+        self.switches.append(sw)
+        self.rmap = None
+
     def full_snapshots(self, n_steps: int) -> None:
         """n_steps full-order steps recording the field at every step; then the basis of those
         fields and the switch to reduced order (unless the run has ended)."""
-        if self.rmap is not None:
-            self.state, sw = leave_reduced(self.model, self.rmap, self.state)
-            self.switches.append(sw)
-            self.rmap = None
-        rec = self._run(dy.full_map(self.model), n_steps, 1, "full", 0)
-        self.parts[-1] = rec.subsample_fields(self.stride)
-        self._snapshots = rec.fields
+        self._leave()
+        self._snapshot_start = self.state
+        recorder = replace(self.recorder, field_stride=1, slot_forces=self.hyper is not None)
+        rec = self._run(self.model, dy.full_map(self.model), recorder, n_steps, "full", 0)
+        self._snapshots = rec
+        self.parts.append(dataclasses.replace(rec.subsample_fields(self.stride), slot_forces=None))
         return rec
 
     def to_reduced(self) -> None:
-        n_modes = min(self.n_modes, self._snapshots.shape[0])
-        basis = pod.pod_basis(self._snapshots, np.asarray(self.model.free), n_modes=n_modes)
+        t0 = time.perf_counter()
+        snaps = self._snapshots
+        n_modes = min(self.n_modes, snaps.fields.shape[0])
+        basis = pod.pod_basis(snaps.fields, np.asarray(self.model.free), n_modes=n_modes)
         self.bases.append(basis)
+        u_switch, _, _ = dy.force_inputs(self.model, dy.full_map(self.model), self.state, self.model.dt)
         self.rmap, self.state, sw = enter_reduced(self.model, basis, self.state, self.lifting)
         self.reduced_bases.append(np.asarray(self.rmap.basis))
         self.switches.append(sw)
@@ -230,6 +254,11 @@ class _Runner:
             # The reduced stable step of this basis at the switch state (Phi^T K Phi by JVPs).
             self.k, _, _ = rom.stable_step_multiple(self.model, self.rmap, safety=self.safety, state=self.state,
                                                     max_multiple=self.max_step_multiple)
+        if self.hyper is not None:
+            self.stretch = self.hyper.enter(self.rmap, snaps, self._snapshot_start, self.state, u_switch)
+            self.state = self.stretch.sub.state(self.state)
+            self._stretch_parts = len(self.parts)
+        self.timings["update_time_s"] += time.perf_counter() - t0
 
     def reduced(self, n_steps: int) -> None:
         # Field records at every multiple of the output stride inside this stretch: the stretch's
@@ -238,14 +267,20 @@ class _Runner:
         stride = math.gcd(self.stride, self.step % self.stride) or self.stride
         fit = math.gcd(stride, n_steps)
         k = max(d for d in range(1, self.k + 1) if fit % d == 0)
-        rec = self._run(self.rmap, n_steps, stride, "reduced", int(self.rmap.basis.shape[1]), k)
-        self.parts[-1] = rec.subsample_fields(self.stride)
+        recorder = _with_stride(self.recorder, stride // k)
+        n_modes = int(self.rmap.basis.shape[1])
+        if self.stretch is None:
+            rec = self._run(self.model, self.rmap, recorder, n_steps, "reduced", n_modes, k)
+        else:
+            sub = self.stretch.sub
+            rec = self._run(sub.model, sub.cmap, sub.recorder(recorder), n_steps, "reduced", n_modes, k)
+            rec = dataclasses.replace(rec, fields=hyper.full_fields(self.model, self.rmap, sub, rec),
+                                      damage=self.hyper.damage_rows(self.stretch, rec.damage), sphere_damage=None)
+        self.parts.append(rec.subsample_fields(self.stride))
         return rec
 
     def finish(self, indicator=()) -> AdaptiveRun:
-        if self.rmap is not None:
-            self.state, sw = leave_reduced(self.model, self.rmap, self.state)
-            self.switches.append(sw)
+        self._leave()
         return AdaptiveRun(state=self.state, recording=dy.Recording.concatenate(self.parts), phases=self.phases,
                            switches=self.switches, timings=self.timings,
                            indicator=np.asarray(indicator, float).reshape(-1, 2), bases=self.bases,
@@ -254,18 +289,20 @@ class _Runner:
 
 def run_cyclic(model: dy.Model, state: dy.State, n_steps: int, recorder: dy.Recorder, *, cycle_steps: int,
                n_snapshots: int, n_modes: int, simulate: Simulate = _plain_simulate,
-               label: str = "adaptive", lifting=None, max_step_multiple: int = 1) -> AdaptiveRun:
+               label: str = "adaptive", lifting=None, max_step_multiple: int = 1, hyper_reduction=None) -> AdaptiveRun:
     """Cyclic mode updates (paper section 5.1): every cycle of `cycle_steps` steps starts with
     `n_snapshots` full-order steps (snapshots every step), then runs reduced order with their
     `n_modes`-mode POD basis (plus `lifting`, [3N, e] columns such as `rom.static_lifting`, and
     the switch velocity) to the end of the cycle. With max_step_multiple > 1 the reduced stretches
     take k base steps at a time, k the largest multiple within 0.9 x the basis' own stable step
     (2 / omega_max of Phi^T K Phi, Phi^T M Phi at the switch), at most max_step_multiple; their
-    records are then every k base steps. The run starts and ends in full order (the returned state
-    is a full-order state)."""
+    records are then every k base steps. With `hyper_reduction` (`hyper_stretch.HyperStretches`)
+    the reduced stretches are hyper-reduced, retrained at every update. The run starts and ends in
+    full order (the returned state is a full-order state)."""
     if not 1 <= n_snapshots <= cycle_steps:
         raise ValueError(f"n_snapshots: must be in 1..cycle_steps = {cycle_steps} (got {n_snapshots})")
-    run = _Runner(model, state, recorder, simulate, n_modes, label, lifting, max_step_multiple)
+    run = _Runner(model, state, recorder, simulate, n_modes, label, lifting, max_step_multiple,
+                  hyper_reduction=hyper_reduction)
     done = 0
     while done < n_steps:
         in_cycle = min(cycle_steps, n_steps - done)
@@ -280,14 +317,16 @@ def run_cyclic(model: dy.Model, state: dy.State, n_steps: int, recorder: dy.Reco
 
 def run_indicator(model: dy.Model, state: dy.State, n_steps: int, recorder: dy.Recorder, *, n_snapshots: int,
                   n_modes: int, tolerance: float, check_every: int = 30, simulate: Simulate = _plain_simulate,
-                  label: str = "indicator", lifting=None, max_step_multiple: int = 1) -> AdaptiveRun:
+                  label: str = "indicator", lifting=None, max_step_multiple: int = 1,
+                  hyper_reduction=None) -> AdaptiveRun:
     """Indicator-driven mode updates: `n_snapshots` full-order steps build a basis, then reduced
     order runs in chunks of `check_every` steps (a multiple of the recorder's field stride keeps
     one compiled chunk shape); after each chunk the indicator, the growth of the mean bond damage
     since the basis was built, is compared with `tolerance` and, when larger, the run returns to
     full order for n_snapshots steps and rebuilds the basis from them (plus `lifting` and the switch
-    velocity, and the step multiple, as in `run_cyclic`). indicator rows: (step, value)."""
-    run = _Runner(model, state, recorder, simulate, n_modes, label, lifting, max_step_multiple)
+    velocity, the step multiple and `hyper_reduction`, as in `run_cyclic`). indicator rows: (step, value)."""
+    run = _Runner(model, state, recorder, simulate, n_modes, label, lifting, max_step_multiple,
+                  hyper_reduction=hyper_reduction)
     checks = []
     end = int(state.n) + n_steps
     while run.step < end:

@@ -83,13 +83,19 @@ class Sampling:
     n_slots: int
 
 
-def sparse_nnls(a: np.ndarray, b: np.ndarray, tolerance: float, max_active: int | None = None):
-    """Lawson-Hanson active-set NNLS min ||a w - b||, w >= 0, stopped as soon as
-    ||a w - b|| <= tolerance ||b|| (the greedy, sparse variant ECSW uses). Returns (w, relative residual).
+def sparse_nnls(a: np.ndarray, b: np.ndarray, tolerance: float, max_active: int | None = None, *,
+                start=(), growth: float = 0.25):
+    """Greedy active-set NNLS min ||a w - b||, w >= 0, stopped as soon as ||a w - b|| <= tolerance
+    ||b|| (the sparse variant ECSW uses). Returns (w, relative residual).
 
-    The least-squares problem on the active set is kept as a QR factorisation grown one column at
-    a time (Gram-Schmidt, re-orthogonalised) and downdated by Givens rotations when a weight hits
-    zero, so a fit with p active columns costs O(rows p^2) and never refactorises.
+    Each iteration adds the columns of largest positive gradient a^T (b - a w): one at first, then
+    up to `growth` times the active-set size at once (so a fit of p columns takes O(log p)
+    gradient evaluations, the dominant cost, instead of p), solves the least-squares problem on
+    the active set, and steps back to the feasible set dropping the columns whose weight hits zero
+    (Lawson-Hanson). `start`: columns to begin with (a warm start, e.g. the previous fit's set);
+    those with a non-positive least-squares weight are dropped first. The active set is kept as a QR
+    factorisation grown column by column (Gram-Schmidt, re-orthogonalised) and downdated by Givens
+    rotations, never refactorised.
     """
     rows, n = a.shape
     b_norm = float(np.linalg.norm(b))
@@ -100,26 +106,47 @@ def sparse_nnls(a: np.ndarray, b: np.ndarray, tolerance: float, max_active: int 
     active: list[int] = []
     q = np.zeros((rows, 0))
     r = np.zeros((0, 0))
-    residual = b.copy()
 
-    def solve(q, r):
-        return scipy.linalg.solve_triangular(r, q.T @ b) if r.size else np.zeros(0)
-
-    while np.linalg.norm(residual) > tolerance * b_norm and len(active) < max_active:
-        grad = a.T @ residual
-        grad[active] = -np.inf
-        j = int(np.argmax(grad))
-        if grad[j] <= 0:
-            break
+    def add(q, r, j):
         col = a[:, j].copy()
         for _ in range(2):  # twice is enough for orthogonality to round-off (Kahan-Parlett)
             col -= q @ (q.T @ col)
         nrm = np.linalg.norm(col)
         if nrm <= 1e-13 * np.linalg.norm(a[:, j]):
-            break  # the column is in the span of the active set: no further progress possible
+            return q, r, False  # in the span of the active set
         r = np.block([[r, (q.T @ a[:, j])[:, None]], [np.zeros((1, r.shape[1])), np.array([[nrm]])]])
-        q = np.hstack([q, (col / nrm)[:, None]])
-        active.append(j)
+        return np.hstack([q, (col / nrm)[:, None]]), r, True
+
+    def solve(q, r):
+        return scipy.linalg.solve_triangular(r, q.T @ b) if r.size else np.zeros(0)
+
+    def drop(q, r, active, keep):
+        for pos in np.flatnonzero(~keep)[::-1]:
+            q, r = scipy.linalg.qr_delete(q, r, int(pos), which="col")
+        return q, r, [c for c, kk in zip(active, keep) if kk]
+
+    for j in dict.fromkeys(int(c) for c in start):
+        q, r, ok = add(q, r, j)
+        active += [j] if ok else []
+    z = solve(q, r)
+    while np.any(z <= 0):  # a warm start: no feasible point to step back to, so drop and refit
+        q, r, active = drop(q, r, active, z > 0)
+        z = solve(q, r)
+    w[active] = z
+    residual = b - a[:, active] @ z if active else b.copy()
+    while np.linalg.norm(residual) > tolerance * b_norm and len(active) < max_active:
+        grad = a.T @ residual
+        grad[active] = -np.inf
+        batch = max(1, min(int(growth * len(active)), max_active - len(active)))
+        picks = [int(j) for j in np.argsort(grad)[::-1][:batch] if grad[j] > 0]
+        grown = False
+        for j in picks:
+            q, r, ok = add(q, r, j)
+            if ok:
+                active.append(j)
+                grown = True
+        if not grown:
+            break  # no column improves the fit
         z = solve(q, r)
         while np.any(z <= 0):
             # Step back to the boundary of the feasible set and drop the columns that hit zero.
@@ -129,9 +156,7 @@ def sparse_nnls(a: np.ndarray, b: np.ndarray, tolerance: float, max_active: int 
             wa = wa + alpha * (z - wa)
             keep = wa > 1e-14 * max(1.0, float(wa.max()))
             w[active] = np.where(keep, wa, 0.0)
-            for pos in np.flatnonzero(~keep)[::-1]:
-                q, r = scipy.linalg.qr_delete(q, r, int(pos), which="col")
-            active = [c for c, kk in zip(active, keep) if kk]
+            q, r, active = drop(q, r, active, keep)
             z = solve(q, r)
         w[:] = 0.0
         w[active] = z
@@ -139,10 +164,12 @@ def sparse_nnls(a: np.ndarray, b: np.ndarray, tolerance: float, max_active: int 
     return w, float(np.linalg.norm(residual) / b_norm)
 
 
-def fit_weights(contributions: np.ndarray, tolerance: float, max_active: int | None = None) -> Sampling:
+def fit_weights(contributions: np.ndarray, tolerance: float, max_active: int | None = None, *,
+                start: "Sampling | None" = None) -> Sampling:
     """ECSW weights from training contributions g_e(t) [T, S, m] (N): the target is the unweighted
     sum sum_e g_e(t), stacked over snapshots and modes. tolerance 0 keeps every slot with weight 1
-    (the plain reduced model, exactly)."""
+    (the plain reduced model, exactly). `start`: an earlier fit whose slots begin the active set
+    (incremental retraining after a basis update)."""
     if tolerance < 0:
         raise ValueError(f"hyper_reduction.tolerance: must be >= 0 (got {tolerance})")
     t, s, m = contributions.shape
@@ -150,7 +177,7 @@ def fit_weights(contributions: np.ndarray, tolerance: float, max_active: int | N
         return Sampling(slots=np.arange(s), weights=np.ones(s), tolerance=0.0, residual=0.0, n_slots=s)
     a = np.ascontiguousarray(np.transpose(contributions, (0, 2, 1)).reshape(t * m, s))
     b = a.sum(axis=1)
-    w, res = sparse_nnls(a, b, tolerance, max_active)
+    w, res = sparse_nnls(a, b, tolerance, max_active, start=() if start is None else start.slots)
     keep = np.flatnonzero(w > 0)
     return Sampling(slots=keep, weights=w[keep], tolerance=float(tolerance), residual=res, n_slots=s)
 
@@ -158,17 +185,27 @@ def fit_weights(contributions: np.ndarray, tolerance: float, max_active: int | N
 @dataclasses.dataclass(frozen=True)
 class SubModel:
     """The hyper-reduced model: `model` and `cmap` run with `dy.simulate`; `spheres` [n] are the
-    full-model indices of its spheres (sub-model sphere a is full sphere spheres[a]); `recover`
-    [m, n_obs] maps the sub-model's free displacements at `observed` DOFs minus u_ref to q (least
-    squares; exact because the observed rows of Phi have full column rank)."""
+    full-model indices of its spheres (sub-model sphere a is full sphere spheres[a]; padding spheres,
+    fixed and unbonded, come after them); `bonds_kept`, `contacts_kept`: the full-model slots its
+    first bond and contact slots are (padding slots after them); `recover` [m, n_obs] maps the
+    sub-model's free displacements at `observed` DOFs minus u_ref to q (least squares; exact
+    because the observed rows of Phi have full column rank)."""
 
     model: dy.Model
     cmap: ReducedMap
     spheres: np.ndarray
     observed: np.ndarray
     recover: np.ndarray
-    n_bonds: int
-    n_contacts: int
+    bonds_kept: np.ndarray
+    contacts_kept: np.ndarray
+
+    @property
+    def n_bonds(self) -> int:
+        return int(self.bonds_kept.size)
+
+    @property
+    def n_contacts(self) -> int:
+        return int(self.contacts_kept.size)
 
     def recorder(self, recorder: dy.Recorder) -> dy.Recorder:
         """The full model's recorder restricted to the sub-model (probes renumbered, groups cut)."""
@@ -177,7 +214,8 @@ class SubModel:
         probes = index[np.asarray(recorder.probe_dofs)[:, 0] // 3]
         if np.any(probes < 0):
             raise ValueError("hyper-reduction: a probe sphere is not in the sub-model; pass it to sub_model")
-        groups = np.asarray(recorder.groups)[:, self.spheres]
+        groups = np.zeros((np.asarray(recorder.groups).shape[0], self.model.n_spheres))
+        groups[:, : self.spheres.size] = np.asarray(recorder.groups)[:, self.spheres]
         return dy.Recorder(probe_dofs=jnp.asarray(3 * probes[:, None] + np.arange(3)[None, :], jnp.int32),
                            groups=jnp.asarray(groups), field_stride=recorder.field_stride, energy=recorder.energy)
 
@@ -187,14 +225,35 @@ class SubModel:
         u_ref = np.asarray(self.cmap.u_ref)
         return (f[:, self.observed] - u_ref[self.observed]) @ self.recover.T
 
+    def state(self, state: dy.State) -> dy.State:
+        """The sub-model's state from a reduced state of the full model in the same basis: the same
+        q, qdot and step, the kept slots' histories (padding slots start empty)."""
+        def cut(hist, kept, fresh):
+            return jax.tree.map(lambda f, h: f.at[: kept.size].set(h[kept]), fresh, hist)
+        return dataclasses.replace(state, bonds=cut(state.bonds, self.bonds_kept, sl.bond_history(self.model.bonds)),
+                                   contacts=cut(state.contacts, self.contacts_kept,
+                                                sl.empty_history(self.model.contacts)))
 
-def sub_model(model: dy.Model, rmap: ReducedMap, sampling: Sampling, keep_spheres=()) -> SubModel:
+    def merge(self, state: dy.State, sub_state: dy.State) -> dy.State:
+        """A reduced state of the full model: `state`'s slot histories with the kept slots' replaced
+        by the sub-model's, and the sub-model's q, qdot and step."""
+        def put(hist, kept, sub_hist):
+            return jax.tree.map(lambda h, s: h.at[kept].set(s[: kept.size]), hist, sub_hist)
+        return dataclasses.replace(sub_state, bonds=put(state.bonds, self.bonds_kept, sub_state.bonds),
+                                   contacts=put(state.contacts, self.contacts_kept, sub_state.contacts))
+
+
+def sub_model(model: dy.Model, rmap: ReducedMap, sampling: Sampling, keep_spheres=(),
+              capacity: tuple[int, int, int] | None = None) -> SubModel:
     """Build the hyper-reduced sub-model of `model` in the reduced map `rmap` (see module docstring).
 
     keep_spheres: full-model spheres that must be in it besides those of the kept slots (probes).
     Every prescribed sphere is kept too, so the recorded kinetic energy (which includes the
     prescribed spheres, experiments.md) is the full model's. Late-contact slots keep their t = 0
-    candidates (the plain reduced run does not rebuild them either).
+    candidates (the plain reduced run does not rebuild them either). capacity: (bond slots,
+    contact slots, spheres) to pad to with inert slots and fixed unbonded spheres, so that
+    sub-models of different samplings share one compiled program (raises ValueError when the
+    sampling does not fit).
     """
     n = model.n_spheres
     nb = model.bonds.size
@@ -212,29 +271,38 @@ def sub_model(model: dy.Model, rmap: ReducedMap, sampling: Sampling, keep_sphere
         np.asarray(model.contacts.i)[cont_keep], np.asarray(model.contacts.j)[cont_keep],
         np.flatnonzero(~free.reshape(n, 3).all(axis=1)), recon, np.asarray(keep_spheres, np.int64),
     ]).astype(np.int64))
+    # At least one (inert) contact slot so that every array of the step keeps a non-zero size.
+    cap_b, cap_c, cap_n = capacity or (bonds_keep.size, max(1, cont_keep.size), spheres.size)
+    if bonds_keep.size > cap_b or cont_keep.size > cap_c or spheres.size > cap_n:
+        raise ValueError(f"hyper-reduction: the sampling ({bonds_keep.size} bonds, {cont_keep.size} contacts, "
+                         f"{spheres.size} spheres) exceeds the capacity {capacity}")
     index = np.full(n, -1, np.int64)
     index[spheres] = np.arange(spheres.size)
     dofs = (3 * spheres[:, None] + np.arange(3)[None, :]).ravel()
+    pad_n = cap_n - spheres.size
+    padded = lambda a, fill: np.concatenate([a, np.full((3 * pad_n,) + a.shape[1:], fill, a.dtype)])  # noqa: E731
 
-    x0, radii = np.asarray(model.x0)[spheres], np.asarray(model.radii)[spheres]
-    bonds = sl.subset_slots(model.bonds, bonds_keep, index, bonds_w)
-    # At least one (inert) contact slot so that every array of the step keeps a non-zero size.
-    contacts = sl.pad_slots(sl.subset_slots(model.contacts, cont_keep, index, cont_w), max(1, cont_keep.size))
+    x0 = np.concatenate([np.asarray(model.x0)[spheres], np.zeros((pad_n, 3))])
+    radii = np.concatenate([np.asarray(model.radii)[spheres], np.full(pad_n, float(np.asarray(model.radii)[0]))])
+    bonds = sl.pad_slots(sl.subset_slots(model.bonds, bonds_keep, index, bonds_w), cap_b)
+    contacts = sl.pad_slots(sl.subset_slots(model.contacts, cont_keep, index, cont_w), cap_c)
     lp = model.loads
-    loads = dataclasses.replace(lp, prescribed=jnp.asarray(np.asarray(lp.prescribed)[dofs]),
-                                sine_amplitude=jnp.asarray(np.asarray(lp.sine_amplitude)[:, dofs]),
-                                velocity=jnp.asarray(np.asarray(lp.velocity)[dofs]))
-    sub = dataclasses.replace(model, x0=jnp.asarray(x0), radii=jnp.asarray(radii),
-                              volumes=jnp.asarray(np.asarray(model.volumes)[spheres]),
+    loads = dataclasses.replace(
+        lp, prescribed=jnp.asarray(padded(np.asarray(lp.prescribed)[dofs], True)),
+        sine_amplitude=jnp.asarray(padded(np.asarray(lp.sine_amplitude)[:, dofs].T, 0.0).T),
+        velocity=jnp.asarray(padded(np.asarray(lp.velocity)[dofs], 0.0)))
+    volumes = np.concatenate([np.asarray(model.volumes)[spheres], np.full(pad_n, float(np.asarray(model.volumes)[0]))])
+    sub = dataclasses.replace(model, x0=jnp.asarray(x0), radii=jnp.asarray(radii), volumes=jnp.asarray(volumes),
                               bonds=bonds, contacts=contacts, loads=loads)
     # Full reduced mass: only the force is hyper-reduced, so the kinetic energy and the stable
     # step are exactly those of the plain reduced model.
-    cmap = ReducedMap(basis=jnp.asarray(phi[dofs]), u_ref=jnp.asarray(np.asarray(rmap.u_ref)[dofs]),
+    basis = padded(phi[dofs], 0.0)
+    cmap = ReducedMap(basis=jnp.asarray(basis), u_ref=jnp.asarray(padded(np.asarray(rmap.u_ref)[dofs], 0.0)),
                       mass=rmap.mass, mass_inv=rmap.mass_inv, dof_mass=sub.dof_masses())
     observed = np.flatnonzero(np.asarray(sub.free))
-    recover = np.linalg.pinv(phi[dofs][observed])
+    recover = np.linalg.pinv(basis[observed])
     return SubModel(model=sub, cmap=cmap, spheres=spheres, observed=observed, recover=recover,
-                    n_bonds=int(bonds_keep.size), n_contacts=int(cont_keep.size))
+                    bonds_kept=bonds_keep, contacts_kept=cont_keep)
 
 
 def full_fields(model: dy.Model, rmap: ReducedMap, sub: SubModel, recording: dy.Recording) -> np.ndarray:

@@ -159,15 +159,14 @@ class _Batch(driver.ChunkedRun):
         s_axes = jax.tree.map(lambda _: 0, state)
         fn = _batched_fn(self.defs + (jax.tree.structure(state),), self.axes + (_axes_key(s_axes),), self.k,
                          n_blocks, block)
+        devices = () if self.mesh is None else tuple(str(d) for d in self.mesh.devices.flat)
+        key = ("batch", self.k, n_blocks, block, self.axes, devices,
+               driver.signature(self.model, self.cmap, self.recorder, state))
+        return key, lambda: fn.lower(self.model, self.cmap, self.recorder, state).compile()
 
-        def lower():
-            compiled = fn.lower(self.model, self.cmap, self.recorder, state).compile()
-
-            def call(s):
-                s, fields, recs, self.u = compiled(self.model, self.cmap, self.recorder, s)
-                return s, fields, recs
-            return call
-        return (n_blocks, block), lower
+    def call(self, compiled, state):
+        state, fields, recs, self.u = compiled(self.model, self.cmap, self.recorder, state)
+        return state, fields, recs
 
     def after(self, state, steps_done):
         u = np.asarray(jax.device_get(self.u))
