@@ -375,7 +375,7 @@ def test_docs_list_every_key():
     for sec, rows in C.field_docs().items():
         for key, *_ in rows:
             assert re.search(rf"\|\s*`{re.escape(key)}`\s*\|", text), f"docs: {sec}.{key} missing"
-    for sec in C._SECTION_ORDER:
+    for sec in C.SECTIONS:
         assert f"[{sec}]" in text or f"[[{sec}]]" in text, sec
 
 
@@ -392,7 +392,7 @@ _values = st.recursive(_scalars, lambda c: st.one_of(
     st.lists(c, max_size=4), st.dictionaries(st.text(min_size=1, max_size=5), c, max_size=3)),
     max_leaves=6)
 _KNOWN_KEYS = sorted({k for rows in C.field_docs().values() for k, *_ in rows}
-                     | set(C._SECTION_ORDER))
+                     | set(C.SECTIONS))
 
 
 def _perturbed(v):
@@ -473,7 +473,7 @@ def test_fuzz_mutated_configs_raise_only_config_error(data):
 @settings(max_examples=200, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(st.sampled_from(sorted(FILES)), st.lists(st.tuples(
     st.one_of(st.sampled_from(_KNOWN_KEYS), st.text(max_size=10),
-              st.builds(lambda a, b: f"{a}.{b}", st.sampled_from(C._SECTION_ORDER + ("load.group", "supports.0", "calibrate.true_values")),
+              st.builds(lambda a, b: f"{a}.{b}", st.sampled_from(C.SECTIONS + ("load.group", "supports.0", "calibrate.true_values")),
                         st.sampled_from(_KNOWN_KEYS))),
     st.one_of(st.text(max_size=12), st.integers().map(str), st.floats().map(repr),
               st.sampled_from(["[5, 10]", "[]", "true", "{}", "nan", "-1", "[1, 2, 3]", "'x'"]))),
@@ -481,3 +481,31 @@ def test_fuzz_mutated_configs_raise_only_config_error(data):
 def test_fuzz_overrides_raise_only_config_error(stem, pairs):
     text = (EXP_DIR / f"{stem}.toml").read_text()
     _check(text, [f"{k}={v}" for k, v in pairs])
+
+
+# ------------------------------------------------------------------------- generated files
+
+def test_generated_docs_and_experiment_files_match_the_schema():
+    """docs/configs.md and experiments/*.toml are what the schema generates (regenerate with
+    `python -m jaxdem_pod.app.schema --write`)."""
+    files = C.generated_files(ROOT)
+    assert set(files) == {DOCS} | {EXP_DIR / f"{stem}.toml" for stem in FILES}
+    for path, text in files.items():
+        assert path.read_text() == text, f"{path.relative_to(ROOT)} differs from the schema; regenerate it"
+
+
+def test_docs_table_rows_are_the_declared_keys():
+    """Every row of a key table in docs/configs.md is a declared key with its unit and doc."""
+    text = DOCS.read_text()
+    for sec, rows in C.field_docs().items():
+        for key, allowed, unit, meaning in rows:
+            assert f"| `{key}` | {allowed} | {unit} |" in text and f"| {meaning} |" in text, (sec, key)
+
+
+def test_material_defaults_are_the_engines():
+    from jaxdem_pod.dem import cpm
+    m, law = C.MaterialConfig(), cpm.LawOptions()
+    for f in dataclasses.fields(cpm.CpmMaterial):
+        if hasattr(m, f.name):
+            assert getattr(m, f.name) == f.default, f.name
+    assert (m.eps_soft, m.rel_kn_soft) == (law.eps_soft, law.rel_kn_soft)

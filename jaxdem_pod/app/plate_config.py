@@ -1,0 +1,52 @@
+"""The config of Application 2 (granular plate, density sweep, `app.plate`): the shared sections
+with the plate's defaults, reduced runs, optional hyper-reduction and the sweep."""
+from __future__ import annotations
+
+from .schema import ConfigError, Experiment, Variant, boolean, fmt, integer, key, positive_list, table
+from .sections import (COMMON, SPHERE_DIAMETER, GroupConfig, HyperReductionConfig, LoadConfig, ProbeConfig,
+                       RomConfig, SpecimenConfig, TimeConfig)
+
+
+def _check_sweep(s: "SweepConfig") -> None:
+    if s.kfold and len(s.train_densities) < 2:
+        raise ConfigError("sweep.train_densities: k-fold validation (sweep.kfold = true) needs at "
+                          f"least 2 densities (got {fmt(list(s.train_densities))})")
+
+
+@table("sweep", "Density sweep: training runs, forward predictions, k-fold validation.", check=_check_sweep,
+       notes="Training runs are damped (`damping.snapshot`); predictions are undamped reduced-order runs; "
+             "`material.density` is replaced by each swept density. Checked: with `kfold = true`, at least 2 "
+             "training densities.")
+class SweepConfig:
+    train_densities: tuple[float, ...] = key((3600.0, 4000.0, 4400.0, 4800.0, 5200.0), positive_list(), "kg/m^3",
+                                             "densities of the damped training runs")
+    predict_densities: tuple[float, ...] = key((3680.0, 3910.0, 4200.0, 4670.0, 5050.0),
+                                               positive_list(allow_empty=True), "kg/m^3",
+                                               "unseen densities of the undamped reduced predictions")
+    snapshots_per_density: int = key(1000, integer(2), "-",
+                                     "snapshots per training run, uniformly sampled over the run")
+    modes: int = key(23, integer(1), "-", "modes of the global (all-densities) basis")
+    kfold: bool = key(True, boolean(), "-", "leave-one-density-out validation")
+
+
+EXPERIMENT = Experiment(
+    "plate_density_sweep", "jaxdem_pod.app.plate",
+    COMMON + (RomConfig, HyperReductionConfig, SweepConfig),
+    {"": Variant("plate_density_sweep", """\
+# Application 2: granular plate, density sweep and forward prediction (experiments.md).
+# Damped training runs at sweep.train_densities, a global basis of sweep.modes modes, undamped
+# reduced predictions at sweep.predict_densities, and leave-one-out k-fold validation.
+# material.density is overridden by the swept densities.
+# Optional: a [hyper_reduction] section (e.g. tolerance = 1e-2, modes = 23) adds hrom/<rho> cases.
+# Every key is written out; docs/configs.md documents them.
+""", {
+        "specimen": SpecimenConfig("plate"),
+        "supports": (GroupConfig("x", -0.1, SPHERE_DIAMETER), GroupConfig("x", 0.1, SPHERE_DIAMETER),
+                     GroupConfig("y", -0.06, SPHERE_DIAMETER)),
+        "load": LoadConfig(group=GroupConfig("y", 0.06, SPHERE_DIAMETER, x_range=(-0.02, 0.02)), kind="sine",
+                           direction=(0.0, 0.0, 1.0), amplitude=1e-5, frequency=1.5e3),
+        "time": TimeConfig(dt=6.524e-7, steps=6000, chunk=200),
+        "probe": ProbeConfig((-0.0317, -0.0463, -0.0089)),
+        "rom": RomConfig(modes=(23,)),
+    })},
+)
