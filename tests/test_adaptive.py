@@ -4,6 +4,7 @@ The small specimen is the conftest block (489 spheres, |y| <= 0.05 m): face y = 
 y = +0.05 pulled at 0.2 m/s (strain rate 2 1/s), so bonds near the loaded end damage within a few
 hundred steps.
 """
+import types
 from pathlib import Path
 
 import h5py
@@ -170,7 +171,41 @@ def test_uniaxial_smoke(tmp_path):
                 assert key in g.attrs
         assert cases["adaptive_T30"].attrs["full_order_steps"] == 20
         assert cases["full"]["stress"][10] > 0  # tension positive
-    assert (tmp_path / "uniaxial_tension.md").exists()
+    # the packaged YADE reference of the tension set-up lines up with these 60 steps
+    assert "Full order vs YADE" in (tmp_path / "uniaxial_tension.md").read_text()
+
+
+@pytest.mark.xfail(strict=True, raises=ValueError,
+                   reason="reduced.adaptive._keep_fields keeps every damage frame (issue 15, engine half): "
+                          "more damage frames than field frames; drop this mark with that fix")
+def test_uniaxial_vtk_of_every_case(tmp_path):
+    """output.vtk = true: the full and the adaptive cases as ParaView series with the damage."""
+    overrides = ["time.steps=30", "adaptive.cycle_steps=[25]", "adaptive.n_snapshots=10", "adaptive.indicator=false",
+                 "adaptive.fixed_snapshot_steps=20", "adaptive.modes=5", "adaptive.fixed_modes=[5]", "output.vtk=true"]
+    cfg = load_config(ROOT / "experiments" / "uniaxial_tension.toml", overrides)
+    run_experiment(cfg, tmp_path, only=("full", "adaptive_T25"), progress=False)
+    for name in ("full", "adaptive_T25"):
+        series = tmp_path / "vtk" / f"uniaxial_tension_{name}"
+        assert (series / f"{name}.pvd").read_text().count("<DataSet ") == 3, name
+        assert 'Name="damage"' in (series / f"{name}_0002.vtu").read_text()
+
+
+def test_yade_tension_reference_ships_with_the_package():
+    """The uniaxial report's YADE comparison reads package data (a wheel has no tests/), declared
+    as package data in pyproject.toml, and lines up with the tension set-up."""
+    import tomllib
+    from jaxdem_pod.app import uniaxial
+
+    package = Path(jaxdem_pod.__file__).resolve().parent
+    path = Path(str(uniaxial.YADE_TENSION)).resolve()
+    assert path.is_file() and path.is_relative_to(package)
+    globs = tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["setuptools"]["package-data"]["jaxdem_pod"]
+    assert any(path.relative_to(package).match(g) for g in globs)
+    cfg = load_config(ROOT / "experiments" / "uniaxial_tension.toml")
+    ref = np.load(path)
+    full = types.SimpleNamespace(stress=-ref["stress"], strain=ref["strain"])
+    check = uniaxial.yade_check(cfg, full)
+    assert check["curve_l2_error"] == 0.0 and check["peak_stress_pa"] == check["yade_peak_stress_pa"] > 4e6
 
 
 def test_reduced_stretches_take_the_bases_stable_step(pulled_block):

@@ -1,5 +1,5 @@
-"""A tiny calibration (studies.calibrate.run_calibration): 296 spheres of the beam, 200 steps,
-density only, through a 5-mode reduced model; recovery within 0.5% and the HDF5 layout."""
+"""A tiny calibration (app.calibration through the experiment runner): 296 spheres of the beam,
+200 steps, density only, through a 5-mode reduced model; recovery within 0.5% and the HDF5 layout."""
 from pathlib import Path
 
 import h5py
@@ -8,6 +8,7 @@ import pytest
 
 import jaxdem_pod  # noqa: F401  (float64)
 from jaxdem_pod.app import config as cf, io
+from jaxdem_pod.app.experiments import run_experiment
 from jaxdem_pod.dem import specimen as sp
 from jaxdem_pod.studies import calibrate as cal
 
@@ -30,8 +31,10 @@ def tiny(tmp_path_factory):
                header="x,y,z,r", comments="")
     text = (ROOT / "experiments" / "calibrate_beam.toml").read_text()
     config = cf.parse_config(text, base_dir=out, overrides=OVERRIDES)
-    summary = cal.run_calibration(config, out)
-    return out / "tiny.h5", summary
+    path = run_experiment(config, out, progress=False)
+    with h5py.File(path) as f:
+        summary = dict(f["calibration"].attrs)
+    return path, summary
 
 
 def test_recovers_density(tiny):
@@ -64,3 +67,22 @@ def test_results_layout(tiny):
 def test_rejects_unknown_optimizer():
     with pytest.raises(ValueError, match="optimizer"):
         cal.calibrate(lambda p: p["density"] ** 2, {"density": 1.0}, optimizer="sgd")
+
+
+def test_through_the_runner_and_resume_reports_without_refitting(tiny, monkeypatch, capsys):
+    """The calibration file is written by the runner's ResultsWriter (provenance, completeness)
+    and `--resume` of a finished calibration reads it instead of fitting again."""
+    from jaxdem_pod.app import calibration
+
+    path, summary = tiny
+    with h5py.File(path) as f:
+        assert f.attrs["experiment"] == "calibrate" and "host" in f.attrs and "start_time" in f.attrs
+        loss = np.asarray(f["calibration/loss"])
+    monkeypatch.setattr(calibration, "fit", lambda ctx: pytest.fail("a finished calibration was fitted again"))
+    text = (ROOT / "experiments" / "calibrate_beam.toml").read_text()
+    config = cf.parse_config(text, base_dir=path.parent, overrides=OVERRIDES)
+    assert run_experiment(config, path.parent, resume=True) == path
+    assert capsys.readouterr().out.startswith(f"[done] {summary['iterations']} iterations")
+    with h5py.File(path) as f:
+        np.testing.assert_array_equal(f["calibration/loss"], loss)
+        assert f.attrs["complete"] and "resume_time" in f.attrs

@@ -174,16 +174,19 @@ def test_keyboard_interrupt_exits_130(tmp_path, capsys, monkeypatch):
     assert code == 130 and err.count("\n") == 1 and "interrupted" in err
 
 
-def test_calibrate_command(tmp_path, capsys, monkeypatch):
-    mod = _fake_module(monkeypatch, "jaxdem_pod.studies.calibrate",
-                       "calls = []\n"
-                       "def run_calibration(config, out_dir):\n"
-                       "    calls.append((config, out_dir))\n")
+def test_calibrate_command(tmp_path, capsys, runner):
     code = cli.main(["calibrate", str(ROOT / "experiments" / "calibrate_beam.toml"),
-                     "--out", str(tmp_path), "--steps", "30", "--set", "calibrate.optimizer=adam"])
+                     "--out", str(tmp_path), "--steps", "30", "--set", "calibrate.optimizer=adam", "--resume"])
     assert code == 0, capsys.readouterr().err
-    (config, out), = mod.calls
-    assert out == tmp_path and config.time.steps == 30 and config.calibrate.optimizer == "adam"
+    (call,) = runner.calls
+    config = call["config"]
+    assert call["out_dir"] == tmp_path and config.time.steps == 30 and config.calibrate.optimizer == "adam"
+    assert call["resume"] is True and call["only"] is None
+    # the calibration has its own command
+    code = cli.main(["run", str(ROOT / "experiments" / "calibrate_beam.toml"), "--out", str(tmp_path)])
+    err = capsys.readouterr().err
+    assert code == 2 and err.count("\n") == 1 and "is run by 'jaxdem-pod calibrate'" in err
+    assert len(runner.calls) == 1
     # a config of another experiment is an input error
     code = cli.main(["calibrate", str(ROOT / "experiments" / "beam_vibration.toml")])
     err = capsys.readouterr().err

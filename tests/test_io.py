@@ -9,7 +9,7 @@ import h5py
 import numpy as np
 import pytest
 
-from jaxdem_pod.app import io
+from jaxdem_pod.app import io, results
 
 CONFIG = '[experiment]\nname = "beam"\nsteps = 6000\n'
 
@@ -46,7 +46,7 @@ def full_case() -> io.CaseResult:
 
 
 def assert_same(a: io.CaseResult, b: io.CaseResult) -> None:
-    for name in io._DATASETS:
+    for name in results.DATASETS:
         x, y = getattr(a, name), getattr(b, name)
         assert (x is None) == (y is None), name
         if x is not None:

@@ -98,3 +98,19 @@ def test_write_report_links_figures_relatively(tmp_path):
     assert text.startswith("# Beam\n")
     assert "## POD values" in text and "Text *here*." in text and "| a |" in text
     assert "![pov](../figures/pov.png)" in text
+
+
+def test_plan_view_and_history_panels(tmp_path):
+    rng = np.random.default_rng(2)
+    x = np.column_stack([rng.uniform(-0.1, 0.1, 500), rng.uniform(-0.06, 0.06, 500), rng.uniform(-0.01, 0.01, 500)])
+    path = plots.plot_plan_view(x, {"fixed": (np.flatnonzero(np.abs(x[:, 0]) > 0.09), "tab:blue", 8),
+                                    "driven": (np.flatnonzero(x[:, 1] > 0.05), "tab:red", 10)},
+                                (3, "probe Q"), tmp_path / "sub" / "plan.png", title="plate")
+    assert path == tmp_path / "sub" / "plan.png"
+    assert_png(path)
+    t = np.arange(200) * 6.5e-7
+    panels = {f"rho = {d:g}": {"full order": (t, np.sin(t * d)), "ROM": (t[::2], np.sin(t[::2] * d))}
+              for d in (3680.0, 4200.0)}
+    assert_png(plots.plot_history_panels(panels, tmp_path / "panels.png", "u_z [m]", "histories",
+                                         reference="full order"))
+    assert_png(plots.plot_history_panels(panels, tmp_path / "log.png", "KE [J]", "energies", logy=True))

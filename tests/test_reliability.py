@@ -1,4 +1,5 @@
 """Crashes, resume, blow-ups, determinism (issue: reliability)."""
+import functools
 import os
 import re
 import select
@@ -13,7 +14,7 @@ import numpy as np
 import pytest
 
 import jaxdem_pod  # noqa: F401
-from jaxdem_pod.app import io
+from jaxdem_pod.app import cli, io
 from jaxdem_pod.app.build import build_setup
 from jaxdem_pod.app.config import load_config
 from jaxdem_pod.app.experiments import Context, run_experiment
@@ -115,3 +116,31 @@ def test_results_reader_sees_incomplete_marker(tmp_path):
         with io.ResultsWriter(path, "a = 1", "beam_vibration"):
             raise RuntimeError("boom")
     assert not path.exists() and (tmp_path / "x.incomplete.h5").exists()
+
+
+def test_cli_reports_a_blow_up_in_one_line_and_exits_3(tmp_path, capsys, monkeypatch, block):
+    """Ten times the beam's time step (the P-wave check, which would reject it as input, switched
+    off) on the conftest block: `jaxdem-pod run` prints one line with the step, the offending
+    sphere and the partial file, and exits with status 3 (documented in the help)."""
+    csv = tmp_path / "block.csv"
+    np.savetxt(csv, np.column_stack([block.positions, block.radii]), delimiter=",", header="x,y,z,r", comments="")
+    monkeypatch.setattr(md, "build_model", functools.partial(md.build_model, check_time_step=False))
+    out = tmp_path / "out"
+    code = cli.main(["run", str(BEAM), "--out", str(out), "--only", "full_undamped", "--steps", "100",
+                     "--set", f"specimen.packing={csv}", "--set", "supports.0.face=-0.05",
+                     "--set", "load.group.face=0.05", "--set", "probe.point=[0.0, 0.0, 0.0]",
+                     "--set", "time.dt=7.5e-6", "--set", "time.chunk=20"])
+    captured = capsys.readouterr()
+    assert code == cli.EXIT_BLOWUP == 3
+    assert captured.out == "" and "Traceback" not in captured.err
+    (line,) = [x for x in captured.err.splitlines() if x.startswith("jaxdem-pod")]
+    m = re.fullmatch(r"jaxdem-pod: error: simulation blew up at step (\d+) \(t = \S+ s\): .*; first offending "
+                     r"sphere \d+ \(axis [xyz]\); partial results in (\S+)", line)
+    assert m, line
+    partial = out / "beam_vibration.incomplete.h5"
+    assert Path(m.group(2)) == partial and not (out / "beam_vibration.h5").exists()
+    with h5py.File(partial, "r") as f:
+        assert not f.attrs["complete"] and f.attrs["error"].startswith("SimulationBlowUp: simulation blew up")
+        assert f["full_undamped"].attrs["incomplete"]
+        assert f["full_undamped"]["time"].shape[0] <= int(m.group(1))
+    assert "3    a simulation blew up" in cli.build_parser().epilog

@@ -159,7 +159,7 @@ def test_plate_experiment_smoke(tmp_path):
     text += "\n[hyper_reduction]\ntolerance = 0.0\nmodes = 4\n"
     cfg = C.parse_config(text, base_dir=REPO / "experiments",
                          overrides=["time.steps=60", "time.chunk=30", "sweep.snapshots_per_density=10", "sweep.modes=4"])
-    path = run_experiment(cfg, tmp_path, progress=False)
+    path = run_experiment(cfg, tmp_path, progress=False, vtk=True)
     names = plate.case_names(cfg)
     for rho in ("3600", "4000", "4400", "4800", "5200"):
         assert f"train/rho{rho}" in names and f"kfold/rho{rho}" in names and f"kfold_truth/rho{rho}" in names
@@ -186,4 +186,9 @@ def test_plate_experiment_smoke(tmp_path):
             assert h.attrs["rmse_vs_rom_percent"] < 1e-8 and np.isfinite(h.attrs["rmse_percent"])
             np.testing.assert_allclose(h["probe/displacement"][:], r["probe/displacement"][:], rtol=1e-9, atol=1e-20)
     assert "Hyper-reduced predictions" in (tmp_path / f"{cfg.name}.md").read_text()
+    # --vtk: every case as a ParaView series, one file per stored frame
+    for name in names:
+        stem = name.replace("/", "_")
+        pvd = tmp_path / "vtk" / f"{cfg.name}_{stem}" / f"{stem}.pvd"
+        assert pvd.read_text().count("<DataSet ") == 10, name
 

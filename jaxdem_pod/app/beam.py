@@ -2,9 +2,11 @@
 
 Cases: full_undamped (i), full_damped (ii, damping.snapshot), rom_m<m> (iii: undamped reduced runs
 in the basis of case (ii)'s first snapshots.steps displacement fields), hrom_m<m> with
-[hyper_reduction].
+[hyper_reduction]. The config is declared in `app.beam_config`.
 """
 from __future__ import annotations
+
+import dataclasses
 
 import numpy as np
 
@@ -12,7 +14,7 @@ from ..dem import dynamics as dy
 from ..dem import model as md
 from ..reduced import pod, rom
 from . import hyper_case, metrics, plots, report
-from .build import build_setup
+from .build import build_setup, reduced_step
 from .experiments import Context, case_result
 
 PAPER_RMSE = {5: 1.1178, 10: 0.3339, 20: 0.3313, 50: 0.3270, 100: 0.3181}
@@ -27,81 +29,80 @@ def case_names(config) -> list[str]:
     return names
 
 
-def snapshot_basis(ctx: Context, setup) -> tuple[pod.Basis, dy.Recording, dy.State, dict]:
-    """Damped run's first snapshots.steps steps, fields every snapshots.stride steps, and their POD."""
-    cfg = ctx.config
-    model = md.model_with_damping(setup.model, cfg.damping.snapshot)
-    cmap = dy.full_map(model)
-    n_snap = min(cfg.snapshots.steps, cfg.time.steps)
-    rec = setup.recorder(field_stride=cfg.snapshots.stride)
-    state, recording, timings = ctx.simulate("full_damped", model, cmap, dy.initial_state(model, cmap), n_snap,
-                                             rec, label="full_damped (snapshots)")
-    basis = pod.pod_basis(recording.fields, np.asarray(model.free), mean_removal=cfg.rom.mean_removal)
-    return basis, recording, state, timings
+@dataclasses.dataclass
+class Snapshots:
+    """The damped run's first snapshots.steps steps (fields every snapshots.stride steps), its
+    end state and timings, and the POD basis of those fields."""
+    basis: pod.Basis
+    recording: dy.Recording
+    state: dy.State
+    timings: dict
 
 
 def run(ctx: Context) -> str:
     cfg = ctx.config
     setup = build_setup(cfg)
-    model, stride, steps = setup.model, cfg.output.field_stride, cfg.time.steps
-    results: dict[str, object] = {}
+    reduced = [n for n in case_names(cfg) if n.startswith(("rom_", "hrom_"))]
+    # The damped snapshot run is case (ii)'s beginning and every reduced run's basis (and the
+    # report's figures); a run of the undamped full case alone skips it.
+    snaps = snapshot_run(ctx, setup) if ctx.pending("full_damped") or ctx.wanted_any(reduced) else None
+    basis = snaps.basis if snaps else None
+    ctx.case("full_damped", lambda: damped_case(ctx, setup, snaps))
+    full = ctx.case("full_undamped", lambda: undamped_case(ctx, setup))
 
-    # The damped snapshot run is needed by the damped case and by every reduced one (and their
-    # report figures); a run of the undamped full case alone skips it.
-    need_basis = (ctx.wanted("full_damped") and not ctx.done("full_damped")) or any(
-        ctx.wanted(n) for n in case_names(cfg) if n.startswith(("rom_", "hrom_")))
-    basis = None
-    if need_basis:
-        basis, snap_rec, snap_state, snap_t = snapshot_basis(ctx, setup)
-    if ctx.wanted("full_damped") and not ctx.done("full_damped"):
-        damped = md.model_with_damping(model, cfg.damping.snapshot)
-        cmap = dy.full_map(damped)
-        parts, timings = [snap_rec.subsample_fields(stride)], dict(snap_t)
-        if steps > snap_rec.steps.shape[0]:
-            _, rest, t2 = ctx.simulate("full_damped_rest", damped, cmap, snap_state, steps - snap_rec.steps.shape[0],
-                                       setup.recorder(), label="full_damped")
-            parts.append(rest)
-            timings = {k: timings[k] + t2[k] for k in timings}
-        ctx.write("full_damped", case_result(dy.Recording.concatenate(parts), timings,
-                                             attrs={"damping": cfg.damping.snapshot, "kind": "full"}), setup.specimen)
-
-    full = None
-    if ctx.done("full_undamped"):
-        full = ctx.read("full_undamped")
-    elif ctx.wanted("full_undamped"):
-        cmap = dy.full_map(model)
-        _, rec, timings = ctx.simulate("full_undamped", model, cmap, dy.initial_state(model, cmap), steps,
-                                       setup.recorder(), contacts=setup.contacts)
-        full = case_result(rec, timings, attrs={"damping": cfg.damping.run, "kind": "full"})
-        ctx.write("full_undamped", full, setup.specimen)
-
-    rows = []
+    results = {}
     for m in cfg.rom.modes if basis is not None else ():
-        name = f"rom_m{m}"
-        if not ctx.wanted(name) or m > basis.modes.shape[1]:
-            continue
-        if ctx.done(name):
-            res = ctx.read(name)
-        else:
-            res = run_reduced(ctx, name, setup, basis.truncate(m), full)
-            ctx.write(name, res, setup.specimen)
-        results[name] = res
-        rows.append([m, res.attrs.get("rmse_percent", float("nan")), res.attrs.get("rmse_lower_bound_percent"),
-                     PAPER_RMSE.get(m), res.attrs["k"],
-                     res.attrs["dt_critical_s"] / model.dt, res.wall_time_s])
-
+        if m <= basis.n_modes:
+            name = f"rom_m{m}"
+            res = ctx.case(name, lambda: run_reduced(ctx, name, setup, basis.truncate(m), full))
+            if res is not None:
+                results[name] = res
     hr = cfg.hyper_reduction
-    if hr is not None and basis is not None and ctx.wanted(f"hrom_m{hr.modes}") and hr.modes <= basis.modes.shape[1]:
+    if hr is not None and basis is not None and hr.modes <= basis.n_modes:
         name = f"hrom_m{hr.modes}"
-        if not ctx.done(name):
-            ctx.write(name, hyper_case.run_hyper_reduced(
-                ctx, name, model, setup.probe, lambda s: setup.recorder(field_stride=s), basis.truncate(hr.modes),
-                full, results.get(f"rom_m{hr.modes}"), n_steps=steps, field_stride=stride,
-                training_steps=min(cfg.snapshots.steps, steps)), setup.specimen)
-        results[name] = ctx.read(name)
+        res = ctx.case(name, lambda: hyper_case.run_hyper_reduced(
+            ctx, name, setup.model, setup.probe, lambda s: setup.recorder(field_stride=s), basis.truncate(hr.modes),
+            full, results.get(f"rom_m{hr.modes}"), n_steps=cfg.time.steps, field_stride=cfg.output.field_stride,
+            training_steps=min(cfg.snapshots.steps, cfg.time.steps)))
+        if res is not None:
+            results[name] = res
+    return _report(ctx, setup, basis, full, results)
 
-    summary = _report(ctx, setup, basis, full, results, rows)
-    return summary
+
+def snapshot_run(ctx: Context, setup) -> Snapshots:
+    """Damped run's first snapshots.steps steps, fields every snapshots.stride steps, and their POD."""
+    cfg = ctx.config
+    model = md.model_with_damping(setup.model, cfg.damping.snapshot)
+    cmap = dy.full_map(model)
+    n_snap = min(cfg.snapshots.steps, cfg.time.steps)
+    state, recording, timings = ctx.simulate("full_damped", model, cmap, dy.initial_state(model, cmap), n_snap,
+                                             setup.recorder(field_stride=cfg.snapshots.stride),
+                                             label="full_damped (snapshots)")
+    basis = pod.pod_basis(recording.fields, np.asarray(model.free), mean_removal=cfg.rom.mean_removal)
+    return Snapshots(basis, recording, state, timings)
+
+
+def damped_case(ctx: Context, setup, snaps: Snapshots):
+    """Case (ii): the snapshot run continued to time.steps, fields every output.field_stride steps."""
+    cfg = ctx.config
+    damped = md.model_with_damping(setup.model, cfg.damping.snapshot)
+    done = snaps.recording.steps.shape[0]
+    parts, timings = [snaps.recording.subsample_fields(cfg.output.field_stride)], dict(snaps.timings)
+    if cfg.time.steps > done:
+        _, rest, t2 = ctx.simulate("full_damped_rest", damped, dy.full_map(damped), snaps.state, cfg.time.steps - done,
+                                   setup.recorder(), label="full_damped")
+        parts.append(rest)
+        timings = {k: timings[k] + t2[k] for k in timings}
+    return case_result(dy.Recording.concatenate(parts), timings,
+                       attrs={"damping": cfg.damping.snapshot, "kind": "full"})
+
+
+def undamped_case(ctx: Context, setup):
+    """Case (i): the undamped full-order run (late contacts on)."""
+    model, cmap = setup.model, dy.full_map(setup.model)
+    _, rec, timings = ctx.simulate("full_undamped", model, cmap, dy.initial_state(model, cmap), ctx.config.time.steps,
+                                   setup.recorder(), contacts=setup.contacts)
+    return case_result(rec, timings, attrs={"damping": ctx.config.damping.run, "kind": "full"})
 
 
 def run_reduced(ctx: Context, name: str, setup, basis: pod.Basis, full) -> "io.CaseResult":  # noqa: F821
@@ -109,24 +110,18 @@ def run_reduced(ctx: Context, name: str, setup, basis: pod.Basis, full) -> "io.C
     cfg = ctx.config
     model = setup.model
     rmap = rom.reduced_map(model, basis)
-    omega = rom.reduced_omega_max(model, rmap)
-    dt_crit = rom.critical_time_step(omega)
-    k = rom.step_multiple(model.dt, dt_crit, safety=cfg.rom.safety, load_period=model.loads.fastest_period(),
-                          min_steps_per_period=cfg.rom.min_steps_per_period, divides=cfg.output.field_stride)
+    step = reduced_step(cfg, model, rmap, divides=cfg.output.field_stride)
+    k = step.k
     rec = setup.recorder(field_stride=cfg.output.field_stride // k)
     _, recording, timings = ctx.simulate(name, model, rmap, dy.initial_state(model, rmap), cfg.time.steps // k, rec, k=k)
-    attrs = {"kind": "reduced", "n_modes": basis.n_modes, "k": k, "omega_max_rad_s": omega,
-             "dt_critical_s": dt_crit}
+    attrs = {"kind": "reduced", "n_modes": basis.n_modes, "k": k, "omega_max_rad_s": step.omega_max,
+             "dt_critical_s": step.dt_critical}
     if full is not None:
-        common, ia, ib = np.intersect1d(full.field_steps, recording.field_steps, return_indices=True)
-        fr = recording.fields.reshape(recording.fields.shape[0], -1)[ib]
-        ff = full.fields.reshape(full.fields.shape[0], -1)[ia]
-        attrs["rmse_percent"] = metrics.rmse_percent(ff, fr)
-        attrs["rmse_frames"] = int(common.size)
+        ff, fr = metrics.shared_frames(full, recording)
+        attrs["rmse_percent"], attrs["rmse_frames"] = metrics.rmse_percent(ff, fr), int(ff.shape[0])
         # Eq. 24 floor of any basis of this size on this truth: separates the basis' and the
         # reduced dynamics' share of the error.
-        span = basis.n_modes + bool(np.any(basis.mean))
-        attrs["rmse_lower_bound_percent"] = metrics.rmse_lower_bound_percent(ff, np.asarray(model.free), [span])[span]
+        attrs["rmse_lower_bound_percent"] = metrics.basis_rmse_floor(ff, basis, np.asarray(model.free))
         uz_full = full.probe_displacement[:, 2]
         uz_rom = recording.probe_displacement[:, 0, 2]
         attrs["peak_uz_ratio"] = float(np.abs(uz_rom).max() / np.abs(uz_full).max())
@@ -139,10 +134,19 @@ def run_reduced(ctx: Context, name: str, setup, basis: pod.Basis, full) -> "io.C
     return case_result(recording, timings, modes=basis.modes, pod_values=basis.values, dt=k * model.dt, attrs=attrs)
 
 
-def _report(ctx: Context, setup, basis: pod.Basis, full, results, rows) -> str:
+def _series(r) -> dict:
+    return dict(time=r.time, acceleration=r.probe_acceleration[:, 2], velocity=r.probe_velocity[:, 2],
+                displacement=r.probe_displacement[:, 2], kinetic_energy=r.kinetic_energy)
+
+
+def _report(ctx: Context, setup, basis: pod.Basis, full, results) -> str:
     cfg = ctx.config
     out = ctx.out_dir
     stem = cfg.name
+    dt = setup.model.dt
+    rows = [[m, r.attrs.get("rmse_percent", float("nan")), r.attrs.get("rmse_lower_bound_percent"), PAPER_RMSE.get(m),
+             r.attrs["k"], r.attrs["dt_critical_s"] / dt, r.wall_time_s]
+            for m, r in ((int(n.removeprefix("rom_m")), r) for n, r in results.items() if n.startswith("rom_m"))]
     figs = []
     if basis is not None:
         figs.append(plots.plot_pod_values(basis.values, out / f"{stem}_fig2_pod_values.png", n=100,
@@ -151,17 +155,10 @@ def _report(ctx: Context, setup, basis: pod.Basis, full, results, rows) -> str:
                                                 "paper: markers"))
         figs.append(plots.plot_mode_shapes(setup.specimen.positions, basis.modes[:, :6], out / f"{stem}_fig3_modes.png",
                                            n=6, view_axes=(1, 2), pod_values=basis.values[:6]))
-    series = {}
-    for name in ("full_undamped", "full_damped"):
-        if ctx.done(name):
-            r = ctx.read(name)
-            series[name] = dict(time=r.time, acceleration=r.probe_acceleration[:, 2], velocity=r.probe_velocity[:, 2],
-                                displacement=r.probe_displacement[:, 2], kinetic_energy=r.kinetic_energy)
+    series = {name: _series(ctx.read(name)) for name in ("full_undamped", "full_damped") if ctx.done(name)}
     pick = next((n for n in ("rom_m10", *results) if n in results), None)
     if pick:
-        r = results[pick]
-        series[pick] = dict(time=r.time, acceleration=r.probe_acceleration[:, 2], velocity=r.probe_velocity[:, 2],
-                            displacement=r.probe_displacement[:, 2], kinetic_energy=r.kinetic_energy)
+        series[pick] = _series(results[pick])
     if series:
         figs.append(plots.plot_probe_histories(next(iter(series.values()))["time"], series,
                                                out / f"{stem}_fig4_probe.png",
@@ -175,10 +172,12 @@ def _report(ctx: Context, setup, basis: pod.Basis, full, results, rows) -> str:
                                   PAPER_POV[i] / PAPER_POV[0]] for i in range(min(6, basis.values.size))]
                                 ) if basis is not None else "(no damped snapshot run in this invocation)"
     extra = [[n, r.attrs.get("k"), r.attrs.get("peak_uz_ratio"), r.attrs.get("hf_power_ratio"),
-              r.wall_time_s, (ctx.read("full_undamped").wall_time_s / r.wall_time_s) if full is not None and r.wall_time_s else None]
+              r.wall_time_s, (full.wall_time_s / r.wall_time_s) if full is not None and r.wall_time_s else None]
              for n, r in results.items()]
-    table2 = report.markdown_table(["modes", "RMSE % (ours)", "lower bound % (best m-mode basis)", "RMSE % (paper)", "k = dt_r/dt", "dt_crit/dt", "wall s"], rows)
-    table_x = report.markdown_table(["case", "k", "peak |u_z| ratio", "power > 10 kHz ratio", "wall s", "speed-up vs full"], extra)
+    table2 = report.markdown_table(["modes", "RMSE % (ours)", "lower bound % (best m-mode basis)", "RMSE % (paper)",
+                                    "k = dt_r/dt", "dt_crit/dt", "wall s"], rows)
+    table_x = report.markdown_table(["case", "k", "peak |u_z| ratio", "power > 10 kHz ratio", "wall s",
+                                     "speed-up vs full"], extra)
     sections = [("Table 2: RMSE vs number of modes (Eq. 24, fields every output.field_stride steps). The lower "
                  "bound is the Eq. 24 error of the best m-dimensional basis for the full undamped run itself "
                  "(metrics.rmse_lower_bound_percent): no reduced run of that size can go below it", table2, []),
@@ -187,4 +186,3 @@ def _report(ctx: Context, setup, basis: pod.Basis, full, results, rows) -> str:
                 ("Figures", "Fig. 2 POD values, Fig. 3 first six modes, Fig. 4 probe P histories, Table 2 as bars.", figs)]
     report.write_report(out / f"{stem}.md", "Application 1: cantilevered beam", sections)
     return "\n".join(["", "Table 2 (RMSE, %)", table2, "", table_x])
-

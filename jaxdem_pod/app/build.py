@@ -6,7 +6,11 @@ import dataclasses
 import numpy as np
 
 from ..dem import cpm, dynamics as dy, loads as ld, model as md, specimen as sp
-from .config import ExperimentConfig, GroupConfig
+from ..reduced import rom
+from .schema import ExperimentConfig
+from .sections import GroupConfig
+
+_MATERIAL_FIELDS = [f.name for f in dataclasses.fields(cpm.CpmMaterial)]
 
 
 @dataclasses.dataclass
@@ -21,11 +25,13 @@ class Setup:
     fixed: np.ndarray
     driven: np.ndarray
 
-    def recorder(self, field_stride: int | None = None, groups=None) -> dy.Recorder:
+    def recorder(self, field_stride: int | None = None, groups=None, *, energy: bool = True,
+                 sphere_damage: bool = True) -> dy.Recorder:
+        """The experiment's recorder: its probe, the driven group's force (or ``groups``) and the
+        fields every ``field_stride`` steps (default output.field_stride)."""
         stride = self.config.output.field_stride if field_stride is None else field_stride
-        return dy.make_recorder(self.specimen.n_spheres, [self.probe],
-                                [self.driven] if groups is None else groups, field_stride=stride,
-                                sphere_damage=True)
+        return dy.make_recorder(self.specimen.n_spheres, [self.probe], [self.driven] if groups is None else groups,
+                                field_stride=stride, energy=energy, sphere_damage=sphere_damage)
 
 
 def group_members(specimen: sp.Specimen, group: GroupConfig) -> np.ndarray:
@@ -34,13 +40,11 @@ def group_members(specimen: sp.Specimen, group: GroupConfig) -> np.ndarray:
 
 
 def material_of(config: ExperimentConfig, density: float | None = None) -> cpm.CpmMaterial:
-    m = config.material
-    return cpm.CpmMaterial(
-        density=m.density if density is None else density, young=m.young, poisson=m.poisson,
-        sigma_t=m.sigma_t, friction_angle=m.friction_angle, eps_crack_onset=m.eps_crack_onset,
-        rel_ductility=m.rel_ductility, equiv_strain_shear_contrib=m.equiv_strain_shear_contrib,
-        dam_law=m.dam_law,
-    )
+    """The config's CpmMaterial (the [material] keys of that name), optionally at another density."""
+    values = {f: getattr(config.material, f) for f in _MATERIAL_FIELDS if hasattr(config.material, f)}
+    if density is not None:
+        values["density"] = density
+    return cpm.CpmMaterial(**values)
 
 
 def law_of(config: ExperimentConfig) -> cpm.LawOptions:
@@ -63,7 +67,7 @@ def loads_of(config: ExperimentConfig, specimen: sp.Specimen):
 
 def build_setup(config: ExperimentConfig, density: float | None = None, damping: float | None = None) -> Setup:
     """Specimen, loads and model of an experiment (optionally at another density or damping)."""
-    specimen = sp.load_packing(config.specimen.path if hasattr(config.specimen, "path") else config.specimen.packing)
+    specimen = sp.load_packing(config.specimen.path)
     loads, fixed, driven = loads_of(config, specimen)
     model, contacts = md.build_model(
         specimen, material_of(config, density), loads, config.time.dt,
@@ -73,3 +77,23 @@ def build_setup(config: ExperimentConfig, density: float | None = None, damping:
     probe = sp.nearest_sphere(specimen, config.probe.point)
     return Setup(config=config, specimen=specimen, model=model, contacts=contacts, probe=probe,
                  fixed=fixed, driven=driven)
+
+
+@dataclasses.dataclass(frozen=True)
+class ReducedStep:
+    """A reduced run's step: k base steps of dt, within the stable step of its basis."""
+
+    k: int
+    omega_max: float  # rad/s, highest frequency of the reduced model (Phi^T K Phi)
+    dt_critical: float  # s
+
+
+def reduced_step(config: ExperimentConfig, model: dy.Model, rmap, divides: int) -> ReducedStep:
+    """The largest k with k dt within rom.safety of the reduced stable step and at least
+    rom.min_steps_per_period steps per load period, k a divisor of ``divides`` (so the records
+    land on the full runs' field steps)."""
+    omega = rom.reduced_omega_max(model, rmap)
+    dt_crit = rom.critical_time_step(omega)
+    k = rom.step_multiple(model.dt, dt_crit, safety=config.rom.safety, load_period=model.loads.fastest_period(),
+                          min_steps_per_period=config.rom.min_steps_per_period, divides=divides)
+    return ReducedStep(k, omega, dt_crit)

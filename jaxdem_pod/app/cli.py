@@ -3,11 +3,12 @@
     jaxdem-pod run CONFIG [--out DIR] [--only CASE[,CASE...]] [--set key=value ...] [--steps N]
                           [--vtk] [--resume]
     jaxdem-pod info FILE.h5
-    jaxdem-pod calibrate CONFIG [--out DIR] [--set key=value ...] [--steps N]
+    jaxdem-pod calibrate CONFIG [--out DIR] [--set key=value ...] [--steps N] [--resume]
 
 Input errors (an invalid config, a bad --set, an unknown --only case, a missing file) print one
-line ``jaxdem-pod: error: <message>`` on stderr and exit with status 2. Ctrl-C exits with 130.
-Any other exception is a bug and propagates with its traceback.
+line ``jaxdem-pod: error: <message>`` on stderr and exit with status 2; a simulation that blows up
+prints one line (the step, the offending sphere, the partial results file) and exits with 3.
+Ctrl-C exits with 130. Any other exception is a bug and propagates with its traceback.
 """
 from __future__ import annotations
 
@@ -17,9 +18,11 @@ from pathlib import Path
 from typing import Sequence
 
 from jaxdem_pod.app.config import ConfigError, ExperimentConfig, load_config
+from jaxdem_pod.app.errors import ExperimentBlewUp
 
 PROG = "jaxdem-pod"
 EXIT_USAGE = 2
+EXIT_BLOWUP = 3
 EXIT_INTERRUPTED = 130
 
 
@@ -47,6 +50,8 @@ _EPILOG_COMMON = """\
 exit status:
   0    success
   2    input error (invalid config or option, unknown case, missing file): one line on stderr
+  3    a simulation blew up (non-finite values or runaway kinetic energy): one line on stderr
+       with the step and the offending sphere; partial results in DIR/<name>.incomplete.h5
   130  interrupted (Ctrl-C)
 The config keys, their units, defaults and ranges are documented in docs/configs.md;
 experiments/*.toml are the paper's setups with every key written out."""
@@ -58,6 +63,8 @@ _SET_HELP = ("override one config key (repeatable), applied after the file is re
              "\"strings\"), else taken as a bare string. Unknown keys are an error.")
 _STEPS_HELP = ("override time.steps (the length of the main runs), applied after every --set; "
                "for quick checks (default: the config's time.steps)")
+_RESUME_HELP = ("continue from the results and checkpoints in --out instead of starting over "
+                "(default: start over)")
 _OUT_HELP = "directory for results files (HDF5, checkpoints, VTK); created if missing (default: ./results)"
 
 
@@ -72,26 +79,16 @@ def build_parser() -> argparse.ArgumentParser:
     sub = p.add_subparsers(dest="command", metavar="COMMAND", required=True,
                            parser_class=_Parser)
 
-    r = sub.add_parser("run", formatter_class=fmt, help="run an experiment from a TOML config",
-                       description="Load CONFIG (e.g. experiments/beam_vibration.toml), apply "
-                                   "--set and --steps,\nand run the experiment's cases; results "
-                                   "go to --out.",
-                       epilog=_EPILOG_COMMON)
-    r.add_argument("config", metavar="CONFIG", help="experiment config file (TOML)")
-    r.add_argument("--out", metavar="DIR", default="./results", help=_OUT_HELP)
+    r = _experiment_parser(sub, "run", "experiment config file (TOML)", help="run an experiment from a TOML config",
+                           description="Load CONFIG (e.g. experiments/beam_vibration.toml), apply --set and "
+                                       "--steps,\nand run the experiment's cases; results go to --out.")
     r.add_argument("--only", metavar="CASE[,CASE...]", action="append", default=None,
                    help="run only these cases of the experiment (comma-separated, repeatable; "
                         "the case names are the experiment runner's, and it rejects unknown "
                         "ones) (default: all cases)")
-    r.add_argument("--set", metavar="KEY=VALUE", action="append", default=[], dest="overrides",
-                   help=_SET_HELP)
-    r.add_argument("--steps", metavar="N", default=None, help=_STEPS_HELP)
     r.add_argument("--vtk", action="store_true",
                    help="also write VTK files of the stored displacement fields (same as "
                         "--set output.vtk=true; default: the config's output.vtk, false)")
-    r.add_argument("--resume", action="store_true",
-                   help="continue from the checkpoints in --out instead of starting over "
-                        "(default: start over)")
     r.set_defaults(func=_cmd_run)
 
     i = sub.add_parser("info", formatter_class=fmt, help="describe a results file",
@@ -101,19 +98,24 @@ def build_parser() -> argparse.ArgumentParser:
     i.add_argument("file", metavar="FILE.h5", help="results file (HDF5)")
     i.set_defaults(func=_cmd_info)
 
-    c = sub.add_parser("calibrate", formatter_class=fmt,
-                       help="calibrate material parameters (experiment = \"calibrate\")",
-                       description="Load CONFIG (e.g. experiments/calibrate_beam.toml, with "
-                                   "experiment = \"calibrate\"),\napply --set and --steps, and "
-                                   "fit the [calibrate] parameters by gradients.",
-                       epilog=_EPILOG_COMMON)
-    c.add_argument("config", metavar="CONFIG", help="calibration config file (TOML)")
-    c.add_argument("--out", metavar="DIR", default="./results", help=_OUT_HELP)
-    c.add_argument("--set", metavar="KEY=VALUE", action="append", default=[], dest="overrides",
-                   help=_SET_HELP)
-    c.add_argument("--steps", metavar="N", default=None, help=_STEPS_HELP)
+    c = _experiment_parser(sub, "calibrate", "calibration config file (TOML)",
+                           help="calibrate material parameters (experiment = \"calibrate\")",
+                           description="Load CONFIG (e.g. experiments/calibrate_beam.toml, with experiment = "
+                                       "\"calibrate\"),\napply --set and --steps, and fit the [calibrate] "
+                                       "parameters by gradients.")
     c.set_defaults(func=_cmd_calibrate)
     return p
+
+
+def _experiment_parser(sub, name: str, config_help: str, **kw) -> argparse.ArgumentParser:
+    """A command that runs a config: CONFIG, --out, --set, --steps and --resume."""
+    q = sub.add_parser(name, formatter_class=argparse.RawDescriptionHelpFormatter, epilog=_EPILOG_COMMON, **kw)
+    q.add_argument("config", metavar="CONFIG", help=config_help)
+    q.add_argument("--out", metavar="DIR", default="./results", help=_OUT_HELP)
+    q.add_argument("--set", metavar="KEY=VALUE", action="append", default=[], dest="overrides", help=_SET_HELP)
+    q.add_argument("--steps", metavar="N", default=None, help=_STEPS_HELP)
+    q.add_argument("--resume", action="store_true", help=_RESUME_HELP)
+    return q
 
 
 def _load(args: argparse.Namespace, extra: Sequence[str] = ()) -> ExperimentConfig:
@@ -161,6 +163,8 @@ def _call(fn, *args, **kwargs):
 def _cmd_run(args: argparse.Namespace) -> int:
     only = _only(args.only)
     config = _load(args, ["output.vtk=true"] if args.vtk else [])
+    if config.experiment == "calibrate":
+        raise UsageError("experiment: 'calibrate' is run by 'jaxdem-pod calibrate', not 'run'")
     from jaxdem_pod.app.experiments import run_experiment
     _call(run_experiment, config, out_dir=Path(args.out), only=only, vtk=config.output.vtk,
           resume=bool(args.resume))
@@ -188,15 +192,15 @@ def _cmd_calibrate(args: argparse.Namespace) -> int:
     if config.experiment != "calibrate":
         raise UsageError(f"experiment: the calibrate command needs experiment = \"calibrate\" "
                          f"(got '{config.experiment}'; use 'jaxdem-pod run' for it)")
-    from jaxdem_pod.studies.calibrate import run_calibration
-    _call(run_calibration, config, Path(args.out))
+    from jaxdem_pod.app.experiments import run_experiment
+    _call(run_experiment, config, out_dir=Path(args.out), resume=bool(args.resume))
     return 0
 
 
-def _error(message: str) -> int:
+def _error(message: str, status: int = EXIT_USAGE) -> int:
     one = " ".join(part.strip() for part in str(message).splitlines() if part.strip())
     print(f"{PROG}: error: {one}", file=sys.stderr)
-    return EXIT_USAGE
+    return status
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -212,6 +216,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         return _error(str(e))
     except ConfigError as e:
         return _error(str(e))
+    except ExperimentBlewUp as e:
+        return _error(str(e), EXIT_BLOWUP)
     except KeyboardInterrupt:
         print(f"{PROG}: interrupted", file=sys.stderr)
         return EXIT_INTERRUPTED

@@ -1,8 +1,11 @@
-"""The experiment runner: cases, progress, checkpoints and resume around `dem.dynamics.simulate`.
+"""The experiment runner: cases, progress, checkpoints and resume around the engine's runs.
 
-Each application module (`beam`, `plate`, `uniaxial`) declares its case names and a `run(ctx)`
-that asks the context for simulations; the context owns the results file, the progress bar, the
-checkpoints every `run.checkpoint_every` chunks, and the blow-up guard.
+Each experiment's runner module (named by its schema: `beam`, `plate`, `uniaxial`,
+`calibration`) has `case_names(config)` and `run(ctx)`; `run` asks the context for its cases
+(`Context.case`, `Context.cases`: read when stored, computed when wanted or needed by another
+case, written when wanted) and for simulations (`Context.simulate`, `Context.run_batch`: progress,
+the kinetic-energy guard and checkpoints every `run.checkpoint_every` chunks). The context owns
+the results file.
 """
 from __future__ import annotations
 
@@ -11,20 +14,18 @@ import importlib
 import sys
 import time as _time
 from pathlib import Path
+from typing import Callable, Sequence
 
 import jax
 import numpy as np
 from tqdm import tqdm
 
 from ..dem import dynamics as dy
+from ..dem import specimen as sp
+from ..studies import sweep
 from . import io
-from .config import ExperimentConfig
-
-APPLICATIONS = {
-    "beam_vibration": "jaxdem_pod.app.beam",
-    "plate_density_sweep": "jaxdem_pod.app.plate",
-    "uniaxial": "jaxdem_pod.app.uniaxial",
-}
+from .errors import ExperimentBlewUp
+from .schema import ExperimentConfig
 
 
 def case_result(rec: dy.Recording, timings: dict, *, probe: int = 0, stress=None, strain=None,
@@ -61,38 +62,84 @@ class Context:
         self.config = config
         self.out_dir = Path(out_dir)
         self.out_dir.mkdir(parents=True, exist_ok=True)
-        self.cases = list(cases)
+        self.case_names = list(cases)
         if only:
-            unknown = [c for c in only if not any(c == k or k.startswith(c + "/") for k in self.cases)]
+            unknown = [c for c in only if not any(c == k or k.startswith(c + "/") for k in self.case_names)]
             if unknown:
-                raise ValueError(f"--only: unknown case {unknown[0]!r}; this experiment has: {', '.join(self.cases)}")
+                raise ValueError(f"--only: unknown case {unknown[0]!r}; this experiment has: "
+                                 f"{', '.join(self.case_names)}")
         self.only = tuple(only) if only else None
         self.vtk = vtk or config.output.vtk
         self.progress = progress
         self.path = self.out_dir / f"{config.name}.h5"
         self.writer = io.ResultsWriter(self.path, config.toml_text, config.experiment, resume=resume)
-        self.figures: list[Path] = []
+        self._specimen = None
+
+    # -- the case lifecycle
 
     def wanted(self, case: str) -> bool:
         return self.only is None or any(case == c or case.startswith(c + "/") for c in self.only)
 
+    def wanted_any(self, cases: Sequence[str]) -> bool:
+        return any(self.wanted(c) for c in cases)
+
     def done(self, case: str) -> bool:
         return self.writer.has_case(case)
 
-    def write(self, case: str, result: io.CaseResult, specimen=None) -> None:
+    def pending(self, case: str) -> bool:
+        """Wanted and not stored yet: this invocation computes it."""
+        return self.wanted(case) and not self.done(case)
+
+    def case(self, name: str, compute: Callable[[], io.CaseResult], *, needed: bool = False) -> io.CaseResult | None:
+        """Case ``name``: read when stored; else computed when wanted or ``needed`` (by another
+        case), and written when wanted. None when it is neither stored nor asked for."""
+        return self.cases([name], lambda: [compute()], needed=needed).get(name)
+
+    def cases(self, names: Sequence[str], compute: Callable[[], Sequence[io.CaseResult]], *,
+              needed: bool = False) -> dict[str, io.CaseResult]:
+        """Cases computed together (one vmapped batch), ``compute()`` giving one result per name:
+        read when all are stored; else computed when one is wanted or ``needed``, and the wanted
+        ones not stored yet written. {} when neither."""
+        names = list(names)
+        if all(self.done(n) for n in names):
+            return {n: self.read(n) for n in names}
+        if not (needed or self.wanted_any(names)):
+            return {}
+        results = dict(zip(names, compute(), strict=True))
+        for n, result in results.items():
+            if self.pending(n):
+                self.write(n, result)
+        return results
+
+    def write(self, case: str, result: io.CaseResult) -> None:
         """Store a finished case (and, with --vtk, its fields as a ParaView series in DIR/vtk/)."""
         self.writer.write_case(case, result)
         io.delete_checkpoint(self.writer, case)
-        if self.vtk and specimen is not None:
+        if self.vtk:
             from . import vtk
+            if self._specimen is None:
+                self._specimen = sp.load_packing(self.config.specimen.path)
             stem = case.replace("/", "_")
             damage = result.extra.get("damage_fields")
-            vtk.write_vtk_series(self.out_dir / "vtk" / f"{self.config.name}_{stem}", stem, specimen.positions,
-                                 specimen.radii, result.fields, result.field_steps * self.config.time.dt,
+            vtk.write_vtk_series(self.out_dir / "vtk" / f"{self.config.name}_{stem}", stem, self._specimen.positions,
+                                 self._specimen.radii, result.fields, result.field_steps * self.config.time.dt,
                                  point_data=None if damage is None else {"damage": damage})
 
     def read(self, case: str) -> io.CaseResult:
         return self.writer.read_case(case)
+
+    # -- progress
+
+    def progress_bar(self, total: int, label: str, initial: int = 0):
+        return tqdm(total=total, initial=initial, desc=label, unit="step", disable=not self.progress,
+                    file=sys.stderr, dynamic_ncols=True, leave=True)
+
+    def log(self, line: str) -> None:
+        """One progress line on stdout (shown with progress on)."""
+        if self.progress:
+            print(line, flush=True)
+
+    # -- simulations
 
     def simulate(self, case: str, model: dy.Model, cmap, state: dy.State, n_steps: int, recorder: dy.Recorder,
                  *, k: int = 1, contacts=None, label: str | None = None):
@@ -101,7 +148,7 @@ class Context:
         chunk = self.config.time.chunk
         parts: list[dy.Recording] = []
         done = 0
-        ckpt = io.load_checkpoint(self.writer, case) if self.writer else None
+        ckpt = io.load_checkpoint(self.writer, case)
         if ckpt is not None:
             arrays, attrs = ckpt
             leaves = [np.asarray(arrays["state"][f"{i:04d}"]) for i in range(len(arrays["state"]))]
@@ -112,8 +159,7 @@ class Context:
                 model = contacts.restore(model, arrays["contacts"]["pairs"], arrays["contacts"]["u_at_build"],
                                          int(attrs["contact_capacity"]))
         every = self.config.run.checkpoint_every
-        bar = tqdm(total=n_steps, initial=done, desc=label or case, unit="step", disable=not self.progress,
-                   file=sys.stderr, dynamic_ncols=True, leave=True)
+        bar = self.progress_bar(n_steps, label or case, initial=done)
         chunks = [0]
 
         def on_chunk(info: dy.ChunkInfo):
@@ -131,10 +177,10 @@ class Context:
                     attrs["contact_capacity"] = contacts.candidates.capacity
                 io.save_checkpoint(self.writer, case, arrays, attrs)
 
-        ke_limit = self._ke_limit(model)
         try:
             state, _, timings = dy.simulate(model, cmap, state, n_steps - done, recorder, k=k, chunk=chunk,
-                                            ke_limit=ke_limit, on_chunk=on_chunk, contact_manager=contacts)
+                                            ke_limit=self._ke_limit(model), on_chunk=on_chunk,
+                                            contact_manager=contacts)
         except dy.SimulationBlowUp as err:
             bar.close()
             rec = dy.Recording.concatenate(parts[:1] + [err.recording]) if ckpt is not None else err.recording
@@ -143,6 +189,27 @@ class Context:
             raise
         bar.close()
         return state, dy.Recording.concatenate(parts), timings
+
+    def run_batch(self, label: str, models: Sequence[dy.Model], cmaps: Sequence, n_steps: int,
+                  recorder: dy.Recorder, *, k: int = 1, candidates=None, devices=None):
+        """`sweep.run_batch` of every member from its initial state, with a progress bar and the
+        kinetic-energy guard; returns the recordings and the batch's timings."""
+        bar = self.progress_bar(n_steps, f"{label} (batch of {len(models)})")
+        last = [0]
+
+        def on_chunk(info: sweep.BatchChunkInfo):
+            bar.update(info.done - last[0])
+            last[0] = info.done
+
+        states = [dy.initial_state(m, c) for m, c in zip(models, cmaps)]
+        try:
+            _, recs, timings = sweep.run_batch(models, cmaps, states, n_steps, recorder, k=k,
+                                               chunk=self.config.time.chunk,
+                                               ke_limits=[self._ke_limit(m) for m in models], on_chunk=on_chunk,
+                                               candidates=candidates, devices=devices)
+        finally:
+            bar.close()
+        return recs, timings
 
     def _ke_limit(self, model: dy.Model) -> float | None:
         """Kinetic energy no physical run of this model reaches: ke_growth_limit times that of the
@@ -157,10 +224,6 @@ class Context:
         mass = float(np.sum(np.asarray(model.material.density) * np.asarray(model.volumes)))
         return self.config.run.ke_growth_limit * 0.5 * mass * speed ** 2
 
-    def figure(self, path: Path) -> Path:
-        self.figures.append(Path(path))
-        return Path(path)
-
     def finish(self) -> Path:
         return self.writer.finish()
 
@@ -171,15 +234,15 @@ class Context:
 def run_experiment(config: ExperimentConfig, out_dir: Path, only=None, vtk: bool = False, resume: bool = False,
                    progress: bool = True) -> Path:
     """Run an experiment's cases; returns the results file. Figures and a Markdown report are
-    written next to it."""
-    if config.experiment not in APPLICATIONS:
-        raise ValueError(f"experiment: {config.experiment!r} is run by 'jaxdem-pod calibrate', not 'run'"
-                         if config.experiment == "calibrate" else f"experiment: unknown {config.experiment!r}")
-    app = importlib.import_module(APPLICATIONS[config.experiment])
+    written next to it. A simulation that blows up raises :class:`ExperimentBlewUp` (the
+    results computed so far kept in ``DIR/<name>.incomplete.h5``)."""
+    app = importlib.import_module(config.spec.runner)
     ctx = Context(config, out_dir, only, app.case_names(config), vtk=vtk, resume=resume, progress=progress)
     t0 = _time.perf_counter()
     try:
         summary = app.run(ctx)
+    except dy.SimulationBlowUp as err:
+        raise ExperimentBlewUp(err, ctx.abort(f"{type(err).__name__}: {err}")) from err
     except BaseException as err:
         ctx.abort(f"{type(err).__name__}: {err}")
         raise

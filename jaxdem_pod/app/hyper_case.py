@@ -7,11 +7,10 @@ from __future__ import annotations
 import time
 from typing import Callable
 
-import numpy as np
-
 from ..dem import dynamics as dy
 from ..reduced import hyper, pod, rom
 from . import metrics
+from .build import reduced_step
 from .experiments import Context, case_result
 
 
@@ -30,10 +29,9 @@ def run_hyper_reduced(ctx: Context, name: str, model: dy.Model, probe: int, reco
     """
     cfg = ctx.config
     rmap = rom.reduced_map(model, basis)
-    dt_crit = rom.critical_time_step(rom.reduced_omega_max(model, rmap))
-    if k is None:
-        k = rom.step_multiple(model.dt, dt_crit, safety=cfg.rom.safety, load_period=model.loads.fastest_period(),
-                              min_steps_per_period=cfg.rom.min_steps_per_period, divides=field_stride)
+    step = reduced_step(cfg, model, rmap, divides=field_stride)
+    dt_crit = step.dt_critical
+    k = step.k if k is None else k
     n_train = training_steps // k
     t0 = time.perf_counter()
     # At most ~200 training frames: enough rows (frames x modes) for the fit, bounded memory [T, S, m].
@@ -55,9 +53,7 @@ def run_hyper_reduced(ctx: Context, name: str, model: dy.Model, probe: int, reco
              "step_cost_s": timings["wall_time_s"] / n_int}
     for ref, key in ((full, "rmse_percent"), (plain, "rmse_vs_rom_percent")):
         if ref is not None:
-            _, ia, ib = np.intersect1d(ref.field_steps, rec.field_steps, return_indices=True)
-            attrs[key] = metrics.rmse_percent(ref.fields.reshape(ref.fields.shape[0], -1)[ia],
-                                              rec.fields.reshape(rec.fields.shape[0], -1)[ib])
+            attrs[key] = metrics.rmse_on_shared_steps(ref, rec)[0]
     if plain is not None:
         attrs["rom_step_cost_s"] = plain.wall_time_s / (n_steps // plain.attrs["k"])
     extra = {"sampled_slots": sampling.slots, "weights": sampling.weights}

@@ -10,147 +10,26 @@ can be continued with ``ResultsWriter(..., resume=True)``. The layout is documen
 """
 from __future__ import annotations
 
-import dataclasses
 import datetime
 import os
 import socket
 import tempfile
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Mapping
 
 import h5py
 import jax
-import numpy as np
 
 from .. import __version__
+from .results import (UNSPECIFIED_UNITS, CaseResult, attrs_dict, case_names, is_case, py, read_case_group, read_tree,
+                      set_attrs, write_case_group, write_tree)
 
 CHECKPOINTS = "checkpoints"
 # Groups are written here first and then moved into place, so that a kill mid-write never
 # leaves a half-written case or checkpoint under its real name.
 _INCOMING = "_incoming"
 
-# Units of the datasets every case may have; extra arrays take theirs from CaseResult.units.
-UNITS = {
-    "time": "s",
-    "probe/displacement": "m",
-    "probe/velocity": "m/s",
-    "probe/acceleration": "m/s^2",
-    "kinetic_energy": "J",
-    "fields": "m",
-    "field_steps": "step",
-    "stress": "Pa",
-    "strain": "1",
-    "modes": "1",
-    "pod_values": "m^2",
-    "dt": "s",
-}
-UNSPECIFIED_UNITS = "unspecified"
-
-# CaseResult field -> dataset path inside the case group.
-_DATASETS = {
-    "time": "time",
-    "probe_displacement": "probe/displacement",
-    "probe_velocity": "probe/velocity",
-    "probe_acceleration": "probe/acceleration",
-    "kinetic_energy": "kinetic_energy",
-    "fields": "fields",
-    "field_steps": "field_steps",
-    "stress": "stress",
-    "strain": "strain",
-    "modes": "modes",
-    "pod_values": "pod_values",
-}
-_TIMING_ATTRS = ("wall_time_s", "compile_time_s")
 _RESERVED = (CHECKPOINTS, _INCOMING)
-
-# Below this many elements compression costs more than it saves.
-_COMPRESS_MIN_SIZE = 4096
-
-
-@dataclasses.dataclass(frozen=True, kw_only=True)
-class CaseResult:
-    """Everything one case (one simulation) stores.
-
-    Attributes:
-        time: step times t_n = n dt, s, [n].
-        probe_displacement, probe_velocity, probe_acceleration: the probe sphere's
-            displacement (m), velocity (m/s) and acceleration (m/s^2), [n, 3].
-        kinetic_energy: 0.5 sum m |v|^2 over all spheres, J, [n].
-        fields: displacement of every sphere at the stored frames, m, [frames, N, 3].
-        field_steps: step index of each frame, [frames].
-        stress, strain: uniaxial cases only; Pa and 1, [n].
-        modes: reduced cases only; POD basis, [3N, m], DOF 3 i + c is component c of sphere i.
-        pod_values: POD values of the snapshot set, [k] (units m^2 unless ``units`` says else).
-        dt: time step, s.
-        extra: further named arrays, stored under ``extra/`` (nested dicts: nested groups).
-        units: units by dataset path in the case group: ``"extra/<name>"`` (``"extra/a/b"``
-            when nested) for the extra arrays, which are "unspecified" otherwise, or overrides
-            of the standard units (e.g. ``{"pod_values": "1"}`` for normalised values).
-        attrs: free-form scalar/string attributes (e.g. ``rmse_percent``, ``n_modes``, ``kind``).
-        wall_time_s: run time without compilation, s.
-        compile_time_s: JIT compilation time, s.
-    """
-
-    time: Any
-    probe_displacement: Any
-    probe_velocity: Any
-    probe_acceleration: Any
-    kinetic_energy: Any
-    fields: Any
-    field_steps: Any
-    stress: Any = None
-    strain: Any = None
-    modes: Any = None
-    pod_values: Any = None
-    dt: float | None = None
-    extra: dict = dataclasses.field(default_factory=dict)
-    units: dict = dataclasses.field(default_factory=dict)
-    attrs: dict = dataclasses.field(default_factory=dict)
-    wall_time_s: float
-    compile_time_s: float
-
-    def __post_init__(self):
-        for name in _DATASETS:
-            value = getattr(self, name)
-            if value is not None:
-                object.__setattr__(self, name, np.asarray(value))
-        if self.dt is not None:
-            object.__setattr__(self, "dt", float(self.dt))
-        object.__setattr__(self, "wall_time_s", float(self.wall_time_s))
-        object.__setattr__(self, "compile_time_s", float(self.compile_time_s))
-        _check_shapes(self)
-
-
-def _check_shapes(r: CaseResult) -> None:
-    """Raise ValueError when the arrays of ``r`` do not have the schema's shapes."""
-    n = r.time.shape[0] if r.time.ndim == 1 else None
-    if n is None:
-        raise ValueError(f"time must be 1-D, got shape {r.time.shape}")
-    expected = {
-        "probe_displacement": (n, 3),
-        "probe_velocity": (n, 3),
-        "probe_acceleration": (n, 3),
-        "kinetic_energy": (n,),
-    }
-    for name, shape in expected.items():
-        if getattr(r, name).shape != shape:
-            raise ValueError(f"{name} must have shape {shape}, got {getattr(r, name).shape}")
-    if r.fields.ndim != 3 or r.fields.shape[2] != 3:
-        raise ValueError(f"fields must have shape [frames, N, 3], got {r.fields.shape}")
-    if r.field_steps.shape != (r.fields.shape[0],):
-        raise ValueError(
-            f"field_steps must have shape ({r.fields.shape[0]},), got {r.field_steps.shape}"
-        )
-    if (r.stress is None) != (r.strain is None):
-        raise ValueError("stress and strain come together")
-    if r.stress is not None and (r.stress.ndim != 1 or r.stress.shape != r.strain.shape):
-        raise ValueError(f"stress and strain must be 1-D of equal length, got "
-                         f"{r.stress.shape} and {r.strain.shape}")
-    if r.modes is not None and r.modes.ndim != 2:
-        raise ValueError(f"modes must have shape [3N, m], got {r.modes.shape}")
-    if r.pod_values is not None and r.pod_values.ndim != 1:
-        raise ValueError(f"pod_values must be 1-D, got {r.pod_values.shape}")
-
 
 # --------------------------------------------------------------------------- atomic files
 
@@ -185,118 +64,8 @@ def _fsync(path: Path) -> None:
         os.close(fd)
 
 
-# --------------------------------------------------------------------------- low-level HDF5
-
 def _now() -> str:
     return datetime.datetime.now().astimezone().isoformat(timespec="seconds")
-
-
-def _write_dataset(group: h5py.Group, name: str, value, units: str) -> None:
-    value = np.asarray(value)
-    if value.dtype.kind in "US":
-        raise TypeError(f"dataset {name!r}: strings belong in attrs, not datasets")
-    compress = value.ndim > 0 and value.size >= _COMPRESS_MIN_SIZE
-    ds = group.create_dataset(name, data=value, compression="gzip" if compress else None)
-    ds.attrs["units"] = units
-
-
-def _write_tree(group: h5py.Group, tree: Mapping, units: Mapping, prefix: str = "") -> None:
-    """Write a nested dict of arrays as nested groups; units are looked up by "a/b" path."""
-    for key, value in tree.items():
-        if "/" in key:
-            raise ValueError(f"array name {key!r} may not contain '/'; nest dicts instead")
-        path = f"{prefix}{key}"
-        if isinstance(value, Mapping):
-            _write_tree(group.create_group(key), value, units, f"{path}/")
-        else:
-            _write_dataset(group, key, value, units.get(path, UNSPECIFIED_UNITS))
-
-
-def _read_tree(group: h5py.Group, prefix: str = "") -> tuple[dict, dict]:
-    """Inverse of :func:`_write_tree`: (nested dict of arrays, {"a/b": units})."""
-    arrays, units = {}, {}
-    for key, item in group.items():
-        path = f"{prefix}{key}"
-        if isinstance(item, h5py.Group):
-            arrays[key], sub_units = _read_tree(item, f"{path}/")
-            units.update(sub_units)
-        else:
-            arrays[key] = np.asarray(item[()])
-            units[path] = _py(item.attrs.get("units", UNSPECIFIED_UNITS))
-    return arrays, units
-
-
-def _py(value):
-    """HDF5 attribute -> plain Python value (numpy scalars unwrapped, bytes decoded)."""
-    if isinstance(value, bytes):
-        return value.decode()
-    if isinstance(value, np.generic):
-        return value.item()
-    return value
-
-
-def _attrs_dict(obj) -> dict:
-    return {key: _py(value) for key, value in obj.attrs.items()}
-
-
-def _set_attrs(obj, attrs: Mapping) -> None:
-    for key, value in attrs.items():
-        if value is None:
-            raise TypeError(f"attribute {key!r} is None; HDF5 has no null, leave it out")
-        obj.attrs[key] = value
-
-
-def _is_case(item) -> bool:
-    return isinstance(item, h5py.Group) and isinstance(item.get("time"), h5py.Dataset)
-
-
-def _case_names(f: h5py.File) -> list[str]:
-    """Names of all case groups, found by their ``time`` dataset (checkpoints excluded)."""
-    names = []
-
-    def walk(group: h5py.Group, prefix: str) -> None:
-        for key, item in group.items():
-            if not isinstance(item, h5py.Group) or (not prefix and key in _RESERVED):
-                continue
-            if _is_case(item):
-                names.append(prefix + key)
-            else:
-                walk(item, f"{prefix}{key}/")
-
-    walk(f, "")
-    return names
-
-
-def _write_case_group(group: h5py.Group, result: CaseResult) -> None:
-    units = {**UNITS, **result.units}
-    for field, path in _DATASETS.items():
-        value = getattr(result, field)
-        if value is not None:
-            _write_dataset(group, path, value, units[path])
-    if result.dt is not None:
-        _write_dataset(group, "dt", result.dt, units["dt"])
-    if result.extra:
-        _write_tree(group.create_group("extra"), result.extra, units, "extra/")
-    _set_attrs(group, result.attrs)
-    group.attrs["wall_time_s"] = result.wall_time_s
-    group.attrs["compile_time_s"] = result.compile_time_s
-
-
-def _read_case_group(group: h5py.Group) -> CaseResult:
-    kwargs, units = {}, {}
-    for field, path in _DATASETS.items():
-        if path in group:
-            kwargs[field] = group[path][()]
-            stored = _py(group[path].attrs.get("units", UNITS[path]))
-            if stored != UNITS[path]:
-                units[path] = stored
-    if "dt" in group:
-        kwargs["dt"] = float(group["dt"][()])
-    extra, extra_units = _read_tree(group["extra"], "extra/") if "extra" in group else ({}, {})
-    attrs = _attrs_dict(group)
-    timing = {key: attrs.pop(key) for key in _TIMING_ATTRS}
-    units.update({k: v for k, v in extra_units.items() if v != UNSPECIFIED_UNITS})
-    return CaseResult(**kwargs, **timing, extra=extra, units=units, attrs=attrs)
 
 
 # --------------------------------------------------------------------------- writer
@@ -337,7 +106,7 @@ class ResultsWriter:
         source = self._resume_source(config_text, experiment) if resume else None
         if source is None:
             self.file = h5py.File(self.partial, "w")
-            _set_attrs(self.file, {
+            set_attrs(self.file, {
                 "config": config_text,
                 "package_version": __version__,
                 "jax_version": jax.__version__,
@@ -360,7 +129,7 @@ class ResultsWriter:
         for candidate in (self.partial, self.incomplete, self.path):
             if candidate.exists():
                 with h5py.File(candidate, "r") as f:
-                    stored = _attrs_dict(f)
+                    stored = attrs_dict(f)
                 if stored.get("config") != config_text:
                     raise ValueError(f"cannot resume {candidate}: its config differs from this run's")
                 if stored.get("experiment") != experiment:
@@ -373,11 +142,11 @@ class ResultsWriter:
 
     def has_case(self, name: str) -> bool:
         """Whether case ``name`` is stored (and so need not be run again)."""
-        return name in self.file and _is_case(self.file[name])
+        return name in self.file and is_case(self.file[name])
 
     def case_names(self) -> list[str]:
         """Names of the stored cases."""
-        return _case_names(self.file)
+        return case_names(self.file, _RESERVED)
 
     def write_case(self, name: str, result: CaseResult) -> None:
         """Store ``result`` as case ``name`` (replacing a stored one) and flush to disk.
@@ -386,7 +155,7 @@ class ResultsWriter:
         inside another case, nor replace a group that holds cases.
         """
         self._check_case_name(name)
-        _write_case_group(self._incoming(), result)
+        write_case_group(self._incoming(), result)
         self._move_into_place(name)
 
     def _incoming(self) -> h5py.Group:
@@ -421,12 +190,30 @@ class ResultsWriter:
         """Read a stored case back (e.g. on resume, to reuse a finished case's output)."""
         if not self.has_case(name):
             raise KeyError(f"no case {name!r} in {self.partial}")
-        return _read_case_group(self.file[name])
+        return read_case_group(self.file[name])
+
+    def write_group(self, name: str, arrays: Mapping, attrs: Mapping, units: Mapping) -> None:
+        """Store a group of results that is not a case (e.g. a calibration's fitted values and
+        loss history): ``arrays`` a nested dict of arrays with ``units`` by "a/b" path,
+        ``attrs`` its attributes; replaces a stored one and flushes, as :meth:`write_case`."""
+        if name.split("/")[0] in _RESERVED:
+            raise ValueError(f"group names may not start with {name.split('/')[0]!r}")
+        group = self._incoming()
+        write_tree(group, arrays, units)
+        set_attrs(group, attrs)
+        self._move_into_place(name)
+
+    def read_group(self, name: str) -> tuple[dict, dict] | None:
+        """(arrays, attributes) of a group stored by :meth:`write_group`; None if absent."""
+        if name not in self.file:
+            return None
+        arrays, _ = read_tree(self.file[name])
+        return arrays, attrs_dict(self.file[name])
 
     def set_attr(self, key: str, value, case: str | None = None) -> None:
         """Set a root attribute, or one of case ``case``, and flush."""
         target = self.file if case is None else self.file[case]
-        _set_attrs(target, {key: value})
+        set_attrs(target, {key: value})
         self.file.flush()
 
     # -- ending
@@ -477,8 +264,8 @@ def save_checkpoint(writer: ResultsWriter, name: str, arrays: Mapping, attrs: Ma
     scalars and strings (e.g. the step reached).
     """
     group = writer._incoming()
-    _write_tree(group, arrays, {})
-    _set_attrs(group, attrs)
+    write_tree(group, arrays, {})
+    set_attrs(group, attrs)
     writer._move_into_place(f"{CHECKPOINTS}/{name}")
 
 
@@ -496,8 +283,8 @@ def _load_checkpoint(f: h5py.File, name: str) -> tuple[dict, dict] | None:
     key = f"{CHECKPOINTS}/{name}"
     if key not in f:
         return None
-    arrays, _ = _read_tree(f[key])
-    return arrays, _attrs_dict(f[key])
+    arrays, _ = read_tree(f[key])
+    return arrays, attrs_dict(f[key])
 
 
 def delete_checkpoint(writer: ResultsWriter, name: str) -> None:
@@ -514,8 +301,8 @@ def read_results(path) -> dict:
     """Whole results file: ``{"attrs": root attributes, "cases": {name: CaseResult}}``."""
     with h5py.File(path, "r") as f:
         return {
-            "attrs": _attrs_dict(f),
-            "cases": {name: _read_case_group(f[name]) for name in _case_names(f)},
+            "attrs": attrs_dict(f),
+            "cases": {name: read_case_group(f[name]) for name in case_names(f, _RESERVED)},
         }
 
 
@@ -523,13 +310,13 @@ def describe(path, config_lines: int = 8) -> str:
     """Human-readable listing of a results file (``jaxdem-pod info FILE.h5``)."""
     lines = [f"file: {path}"]
     with h5py.File(path, "r") as f:
-        attrs = _attrs_dict(f)
+        attrs = attrs_dict(f)
         config = str(attrs.pop("config", "")).splitlines()
         for key in sorted(attrs):
             lines.append(f"{key}: {attrs[key]}")
         lines.append(f"config ({len(config)} lines, first {min(config_lines, len(config))}):")
         lines.extend(f"  | {line}" for line in config[:config_lines])
-        names = _case_names(f)
+        names = case_names(f, _RESERVED)
         lines.append(f"cases: {len(names)}")
         for name in names:
             lines.extend(_describe_case(name, f[name]))
@@ -549,9 +336,9 @@ def _describe_case(name: str, group: h5py.Group) -> list[str]:
                      if isinstance(item, h5py.Dataset) else None)
     width = max(len(key) for key, _ in datasets)
     for key, ds in datasets:
-        units = _py(ds.attrs.get("units", UNSPECIFIED_UNITS))
+        units = py(ds.attrs.get("units", UNSPECIFIED_UNITS))
         lines.append(f"    {key:<{width}}  {str(ds.shape):<16} {ds.dtype}  [{units}]")
-    attrs = _attrs_dict(group)
+    attrs = attrs_dict(group)
     lines.append("    attrs: " + ", ".join(f"{k}={_short(v)}" for k, v in sorted(attrs.items())))
     return lines
 

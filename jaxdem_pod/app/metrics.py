@@ -62,6 +62,27 @@ def _rows(u) -> np.ndarray:
     return u.reshape(u.shape[0], -1)
 
 
+def shared_frames(reference, prediction) -> tuple[np.ndarray, np.ndarray]:
+    """The fields ([frames, D]) of two runs at the steps both stored; each run is anything with
+    ``field_steps`` and ``fields`` (a results case, a recording)."""
+    _, ia, ib = np.intersect1d(reference.field_steps, prediction.field_steps, return_indices=True)
+    return _rows(reference.fields)[ia], _rows(prediction.fields)[ib]
+
+
+def rmse_on_shared_steps(reference, prediction) -> tuple[float, int]:
+    """Eq. 24 RMSE (percent) of ``prediction`` against ``reference`` over the field steps both
+    stored, and how many there were."""
+    ref, pred = shared_frames(reference, prediction)
+    return rmse_percent(ref, pred), int(ref.shape[0])
+
+
+def basis_rmse_floor(u_full, basis, free) -> float:
+    """:func:`rmse_lower_bound_percent` for the size of ``basis`` (a ``reduced.pod.Basis``): its
+    modes, plus one when it has a reference displacement (an affine subspace)."""
+    span = basis.n_modes + bool(np.any(basis.mean))
+    return rmse_lower_bound_percent(u_full, free, [span])[span]
+
+
 def relative_l2(a, b) -> float:
     """|a - b| / |b| over all entries (b is the reference)."""
     a, b = np.asarray(a, dtype=float), np.asarray(b, dtype=float)

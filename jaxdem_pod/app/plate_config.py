@@ -7,13 +7,7 @@ from .sections import (COMMON, SPHERE_DIAMETER, GroupConfig, HyperReductionConfi
                        RomConfig, SpecimenConfig, TimeConfig)
 
 
-def _check_sweep(s: "SweepConfig") -> None:
-    if s.kfold and len(s.train_densities) < 2:
-        raise ConfigError("sweep.train_densities: k-fold validation (sweep.kfold = true) needs at "
-                          f"least 2 densities (got {fmt(list(s.train_densities))})")
-
-
-@table("sweep", "Density sweep: training runs, forward predictions, k-fold validation.", check=_check_sweep,
+@table("sweep", "Density sweep: training runs, forward predictions, k-fold validation.",
        notes="Training runs are damped (`damping.snapshot`); predictions are undamped reduced-order runs; "
              "`material.density` is replaced by each swept density. Checked: with `kfold = true`, at least 2 "
              "training densities.")
@@ -27,6 +21,11 @@ class SweepConfig:
                                      "snapshots per training run, uniformly sampled over the run")
     modes: int = key(23, integer(1), "-", "modes of the global (all-densities) basis")
     kfold: bool = key(True, boolean(), "-", "leave-one-density-out validation")
+
+    def validate(self) -> None:
+        if self.kfold and len(self.train_densities) < 2:
+            raise ConfigError("sweep.train_densities: k-fold validation (sweep.kfold = true) needs at "
+                              f"least 2 densities (got {fmt(list(self.train_densities))})")
 
 
 EXPERIMENT = Experiment(

@@ -207,3 +207,44 @@ def plot_table_bars(labels: Sequence, ours, paper, path, ylabel: str,
     ax.grid(True, axis="y", alpha=0.3)
     ax.legend()
     return _save(fig, path)
+
+
+def plot_plan_view(positions, groups: Mapping[str, tuple[Sequence[int], str, float]], marker: tuple[int, str],
+                   path, title: str) -> Path:
+    """A specimen seen from +z, in mm: every sphere in grey, the ``groups``
+    ``{label: (sphere indices, colour, marker size)}`` over them, and one sphere starred
+    (``marker`` = (index, label)), e.g. the plate's supports, loaded spheres and probe (Fig. 6)."""
+    x = np.asarray(positions, dtype=float)
+    fig, ax = plt.subplots(figsize=(7.0, 4.4), layout="constrained")
+    ax.scatter(x[:, 0] * 1e3, x[:, 1] * 1e3, s=6, c="0.8", label="free")
+    for label, (members, colour, size) in groups.items():
+        ax.scatter(x[members, 0] * 1e3, x[members, 1] * 1e3, s=size, c=colour, label=label)
+    q = x[marker[0]]
+    ax.scatter([q[0] * 1e3], [q[1] * 1e3], s=80, marker="*", c="k", label=marker[1])
+    ax.set_aspect("equal")
+    ax.set_xlabel("x [mm]")
+    ax.set_ylabel("y [mm]")
+    ax.set_title(title)
+    ax.legend(loc="upper left", bbox_to_anchor=(1.0, 1.0), fontsize=8)
+    return _save(fig, path)
+
+
+def plot_history_panels(panels: Mapping[str, Mapping[str, tuple[Sequence[float], Sequence[float]]]], path,
+                        ylabel: str, title: str, reference: str | None = None, logy: bool = False) -> Path:
+    """One panel per entry of ``panels`` ``{panel title: {label: (time [n] s, values [n])}}``,
+    stacked over a shared time axis in ms (paper Figs. 9 and 10); the ``reference`` curve is
+    solid, the others dashed."""
+    fig, axes = plt.subplots(len(panels), 1, figsize=(7.0, 2.0 * len(panels) + 0.6), sharex=True,
+                             layout="constrained", squeeze=False)
+    for ax, (name, series) in zip(axes[:, 0], panels.items()):
+        for label, (t, y) in series.items():
+            ax.plot(np.asarray(t) * 1e3, y, lw=1.0, label=label, ls="-" if label == reference else "--")
+        ax.set_ylabel(ylabel)
+        ax.set_title(name, fontsize=9)
+        if logy:
+            ax.set_yscale("log")
+        ax.grid(True, alpha=0.3)
+    axes[0, 0].legend(fontsize=8)
+    axes[-1, 0].set_xlabel("time [ms]")
+    fig.suptitle(title)
+    return _save(fig, path)

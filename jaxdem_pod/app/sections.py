@@ -61,13 +61,7 @@ class SpecimenConfig:
         return Path(self.packing)
 
 
-def _check_material(m: "MaterialConfig") -> None:
-    if m.dam_law == 0 and not m.rel_ductility > 1:
-        raise ConfigError(f"material.rel_ductility: must be a number > 1 when material.dam_law = 0 "
-                          f"(got {fmt(m.rel_ductility)})")
-
-
-@table("material", "CPM material (YADE's concrete particle model, translations only).", check=_check_material,
+@table("material", "CPM material (YADE's concrete particle model, translations only).",
        notes="YADE's CPM (reduced public law, translations only; see `shared/reference/cpm-law.md`). The defaults "
              "are those of `dem.cpm.CpmMaterial` and `dem.cpm.LawOptions`. Checked: `rel_ductility > 1` when "
              "`dam_law = 0` (linear softening).")
@@ -90,6 +84,11 @@ class MaterialConfig:
     eps_soft: float = key(_LAW["eps_soft"], number(), "-", "compressive cap strain (epsSoft); the cap is off unless < 0")
     rel_kn_soft: float = key(_LAW["rel_kn_soft"], number(0, 1, lo_open=False, hi_open=False), "-",
                              "slope factor of the compressive cap (relKnSoft)")
+
+    def validate(self) -> None:
+        if self.dam_law == 0 and not self.rel_ductility > 1:
+            raise ConfigError(f"material.rel_ductility: must be a number > 1 when material.dam_law = 0 "
+                              f"(got {fmt(self.rel_ductility)})")
 
 
 SUPPORTS = ArrayOf(
@@ -157,13 +156,7 @@ class RunConfig:
                                                       "factor over one chunk (blow-up)")
 
 
-def _check_snapshots(s: "SnapshotsConfig") -> None:
-    if s.stride >= s.steps:
-        raise ConfigError(f"snapshots.stride: must be an integer in [1, snapshots.steps - 1] = "
-                          f"[1, {s.steps - 1}] (at least 2 snapshots) (got {s.stride})")
-
-
-@table("snapshots", "POD snapshots: displacement fields of the damped run.", check=_check_snapshots,
+@table("snapshots", "POD snapshots: displacement fields of the damped run.",
        notes="Checked: `stride < steps` (at least two snapshots), and the largest `rom.modes` (beam) or "
              "`calibrate.modes` is at most `steps // stride`. `steps` is not checked against `time.steps` (so "
              "`--steps` can shorten a run); the runner uses at most `time.steps` steps.")
@@ -175,6 +168,11 @@ class SnapshotsConfig:
     @property
     def count(self) -> int:
         return self.steps // self.stride
+
+    def validate(self) -> None:
+        if self.stride >= self.steps:
+            raise ConfigError(f"snapshots.stride: must be an integer in [1, snapshots.steps - 1] = "
+                              f"[1, {self.steps - 1}] (at least 2 snapshots) (got {self.stride})")
 
 
 @table("rom", "Reduced-order (POD/Galerkin) runs.")

@@ -15,14 +15,15 @@ Conventions: stress = -F_y / (pi R^2), with F_y the y component of the bond forc
 spheres (y = +L/2) receive from the rest of the specimen, so that tension is POSITIVE (the
 specimen pulls the end back, F_y < 0) and compression negative (Pa); strain = end displacement /
 L, positive in tension (1). Step n pairs the force computed from u(t_n) with the end displacement
-u_p(t_n), as in the YADE fixture tests/fixtures/yade_beam_tension.npz (whose raw stress is F_y /
-(pi R^2), negative in tension). The peak stress is the extreme in the loading direction (max in
+u_p(t_n), as in the packaged YADE reference jaxdem_pod/data/yade_beam_tension.npz (whose raw stress is
+F_y / (pi R^2), negative in tension). The peak stress is the extreme in the loading direction (max in
 tension, min in compression): after fracture the free end rebounds and the stress of the opposite
-sign can be larger in magnitude.
+sign can be larger in magnitude. The config is declared in `app.uniaxial_config`.
 """
 from __future__ import annotations
 
-from pathlib import Path
+import functools
+from importlib import resources
 
 import numpy as np
 
@@ -33,7 +34,8 @@ from . import metrics, plots, report
 from .build import build_setup
 from .experiments import Context, case_result
 
-YADE_TENSION = Path(__file__).resolve().parents[2] / "tests" / "fixtures" / "yade_beam_tension.npz"
+# The YADE run of the tension set-up (tests/yade/beam_reference.py tension), shipped with the package.
+YADE_TENSION = resources.files("jaxdem_pod") / "data" / "yade_beam_tension.npz"
 
 
 def case_names(config) -> list[str]:
@@ -76,32 +78,28 @@ def _add(a: dict, b: dict) -> dict:
     return {k: a.get(k, 0.0) + b.get(k, 0.0) for k in ("wall_time_s", "compile_time_s")}
 
 
-def run_full(ctx: Context, setup):
-    """The full run; its first fixed_snapshot_steps fields (every step) are returned for the
-    fixed bases when some fixed case still has to run (else None)."""
-    cfg = ctx.config
-    steps, stride = cfg.time.steps, cfg.output.field_stride
-    need_snaps = any(ctx.wanted(n) and not ctx.done(n) for n in case_names(cfg) if n.startswith("rom_fixed"))
-    if ctx.done("full") and not need_snaps:
-        return ctx.read("full"), None
+def first_steps(ctx: Context, setup):
+    """The full run's first adaptive.fixed_snapshot_steps steps with every step's field (the
+    fixed bases' snapshots): (end state, recording, timings)."""
     model = setup.model
     cmap = dy.full_map(model)
-    n_snap = min(cfg.adaptive.fixed_snapshot_steps, steps)
-    state, first, t1 = ctx.simulate("full_snapshots", model, cmap, dy.initial_state(model, cmap), n_snap,
-                                    setup.recorder(field_stride=1), contacts=setup.contacts, label="full (snapshots)")
-    snaps = first.fields
-    if ctx.done("full"):
-        return ctx.read("full"), snaps
-    parts = [first.subsample_fields(stride)]
-    timings = t1
-    if steps > n_snap:
-        _, rest, t2 = ctx.simulate("full", model, cmap, state, steps - n_snap, setup.recorder(),
-                                   contacts=setup.contacts, label="full")
+    return ctx.simulate("full_snapshots", model, cmap, dy.initial_state(model, cmap), _fixed_steps(ctx.config),
+                        setup.recorder(field_stride=1), contacts=setup.contacts, label="full (snapshots)")
+
+
+def full_case(ctx: Context, setup, head):
+    """Case `full`: ``head`` (`first_steps`) continued to time.steps, fields every
+    output.field_stride steps."""
+    cfg = ctx.config
+    steps, model = cfg.time.steps, setup.model
+    state, first, timings = head
+    parts = [first.subsample_fields(cfg.output.field_stride)]
+    if steps > first.steps.shape[0]:
+        _, rest, t2 = ctx.simulate("full", model, dy.full_map(model), state, steps - first.steps.shape[0],
+                                   setup.recorder(), contacts=setup.contacts, label="full")
         parts.append(rest)
-        timings = _add(t1, t2)
-    full = _result(ctx, dy.Recording.concatenate(parts), timings, {"kind": "full", "full_order_steps": steps})
-    ctx.write("full", full)
-    return full, snaps
+        timings = _add(timings, t2)
+    return _result(ctx, dy.Recording.concatenate(parts), timings, {"kind": "full", "full_order_steps": steps})
 
 
 def run_fixed(ctx: Context, setup, name: str, basis: pod.Basis, full):
@@ -163,10 +161,11 @@ def run_adaptive(ctx: Context, setup, name: str, full, cycle_steps: int | None, 
 
 
 def yade_check(config, full) -> dict | None:
-    """Full-order tension run against the YADE fixture (same beam, load and dt), when it applies."""
-    if config.uniaxial.mode != "tension" or not YADE_TENSION.exists():
+    """Full-order tension run against the YADE reference (same beam, load and dt), when it applies."""
+    if config.uniaxial.mode != "tension":
         return None
-    ref = np.load(YADE_TENSION)
+    with YADE_TENSION.open("rb") as f:
+        ref = dict(np.load(f))
     n = min(len(ref["stress"]), len(full.stress))
     y_stress, y_strain = -ref["stress"][:n], ref["strain"][:n]
     if not np.allclose(y_strain, full.strain[:n], rtol=1e-9, atol=1e-15):
@@ -179,31 +178,21 @@ def yade_check(config, full) -> dict | None:
 
 
 def run(ctx: Context) -> str:
-    cfg = ctx.config
-    a = cfg.adaptive
+    cfg, a = ctx.config, ctx.config.adaptive
     setup = build_setup(cfg)
-    model = setup.model
-    full, snaps = run_full(ctx, setup)
+    fixed = {f"rom_fixed_m{m}": m for m in a.fixed_modes}
+    # The full run's first steps are the full case's beginning and the fixed bases' snapshots.
+    head = first_steps(ctx, setup) if not ctx.done("full") or any(ctx.pending(n) for n in fixed) else None
+    full = ctx.case("full", lambda: full_case(ctx, setup, head), needed=True)
     results = {"full": full}
-    for m in a.fixed_modes:
-        name = f"rom_fixed_m{m}"
-        if not ctx.wanted(name):
-            continue
-        if not ctx.done(name):
-            basis = pod.pod_basis(snaps, np.asarray(model.free), n_modes=m)
-            ctx.write(name, run_fixed(ctx, setup, name, basis, full))
-        results[name] = ctx.read(name)
-    runs = [(f"adaptive_T{t}", t) for t in a.cycle_steps] + ([("adaptive_indicator", None)] if a.indicator else [])
-    lifting = None
-    for name, t in runs:
-        if not ctx.wanted(name):
-            continue
-        if not ctx.done(name):
-            if a.lifting and lifting is None:
-                lifting = end_lifting(model)
-            ctx.write(name, run_adaptive(ctx, setup, name, full, t, lifting))
-        results[name] = ctx.read(name)
-    return _report(ctx, results, yade_check(cfg, full))
+    for name, m in fixed.items():
+        results[name] = ctx.case(name, lambda: run_fixed(
+            ctx, setup, name, pod.pod_basis(head[1].fields, np.asarray(setup.model.free), n_modes=m), full))
+    lifting = functools.cache(lambda: end_lifting(setup.model) if a.lifting else None)
+    runs = {f"adaptive_T{t}": t for t in a.cycle_steps} | ({"adaptive_indicator": None} if a.indicator else {})
+    for name, t in runs.items():
+        results[name] = ctx.case(name, lambda: run_adaptive(ctx, setup, name, full, t, lifting()))
+    return _report(ctx, {n: r for n, r in results.items() if r is not None}, yade_check(cfg, full))
 
 
 def _report(ctx: Context, results: dict, yade: dict | None) -> str:
@@ -238,7 +227,7 @@ def _report(ctx: Context, results: dict, yade: dict | None) -> str:
         text = (f"Full-order peak {yade['peak_stress_pa'] / 1e6:.6g} MPa at strain {yade['strain_at_peak']:.4g}; "
                 f"YADE {yade['yade_peak_stress_pa'] / 1e6:.6g} MPa at {yade['yade_strain_at_peak']:.4g}; "
                 f"curve L2 difference {yade['curve_l2_error']:.3g}.")
-        sections.append(("Full order vs YADE (tests/fixtures/yade_beam_tension.npz)", text, []))
+        sections.append(("Full order vs YADE (jaxdem_pod/data/yade_beam_tension.npz)", text, []))
         lines += ["", text]
     sections.append(("Figures", "Fig. 12 fixed bases, Fig. 13 adaptive updates, Fig. 14 |u_y| of P.", figs))
     report.write_report(out / f"{stem}.md", f"Application 3: uniaxial {mode}", sections)

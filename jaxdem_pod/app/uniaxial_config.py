@@ -30,21 +30,7 @@ class UniaxialConfig:
         return v if self.mode == "tension" else -v
 
 
-def _check_adaptive(a: "AdaptiveConfig") -> None:
-    for n in a.cycle_steps:
-        if n <= a.n_snapshots:
-            raise ConfigError(f"adaptive.cycle_steps: each must be an integer > adaptive.n_snapshots = "
-                              f"{a.n_snapshots} (got {fmt(list(a.cycle_steps))})")
-    if a.fixed_modes[-1] > a.fixed_snapshot_steps:
-        raise ConfigError(f"adaptive.fixed_modes: at most adaptive.fixed_snapshot_steps = "
-                          f"{a.fixed_snapshot_steps} (got {fmt(list(a.fixed_modes))})")
-    if a.modes > a.n_snapshots:
-        raise ConfigError(f"adaptive.modes: must be an integer <= adaptive.n_snapshots = {a.n_snapshots} "
-                          f"(got {a.modes})")
-
-
 @table("adaptive", "Adaptive mode updates: each cycle runs n_snapshots full-order steps, then reduced order.",
-       check=_check_adaptive,
        notes="Cycles of `cycle_steps` steps (T_cycle = cycle_steps dt: tension 8.30e-4, 4.15e-4, 2.49e-4 s; "
              "compression 5.28e-4, 3.78e-4, 2.64e-4 s); each starts with `n_snapshots` full-order steps that "
              "collect snapshots, then runs reduced order to the end of the cycle. `indicator_tolerance` 0.02 was "
@@ -66,6 +52,18 @@ class AdaptiveConfig:
                                               "(beyond the paper; false = the paper's bases)")
     max_step_multiple: int = key(1, integer(1), "-", "reduced stretches take up to this many base steps at a time, "
                                                      "within 0.9 x each basis' stable step (1 = the paper's base dt)")
+
+    def validate(self) -> None:
+        for n in self.cycle_steps:
+            if n <= self.n_snapshots:
+                raise ConfigError(f"adaptive.cycle_steps: each must be an integer > adaptive.n_snapshots = "
+                                  f"{self.n_snapshots} (got {fmt(list(self.cycle_steps))})")
+        if self.fixed_modes[-1] > self.fixed_snapshot_steps:
+            raise ConfigError(f"adaptive.fixed_modes: at most adaptive.fixed_snapshot_steps = "
+                              f"{self.fixed_snapshot_steps} (got {fmt(list(self.fixed_modes))})")
+        if self.modes > self.n_snapshots:
+            raise ConfigError(f"adaptive.modes: must be an integer <= adaptive.n_snapshots = {self.n_snapshots} "
+                              f"(got {self.modes})")
 
 
 def uniaxial_load(sections: dict) -> LoadConfig:

@@ -9,27 +9,20 @@ scaled. The core never prints; an `on_iteration` callback sees progress.
 `probe_loss` builds the loss of the issue: the relative L2 misfit of the probe's z-displacement
 history, through the full-order or the reduced model (`studies.grad.probe_history`).
 
-`run_calibration(config, out_dir)` is the experiment behind `jaxdem-pod calibrate CONFIG`: a
-synthetic observation at `calibrate.true_values` (full order), a POD basis from a damped snapshot
-run at the start values, a reduced-order fit, a full-order check, and - when the reduced model's
-optimum misses the tolerance - a short full-order refinement. It writes DIR/<config name>.h5.
+The experiment around it (`jaxdem-pod calibrate CONFIG`: synthetic target, snapshots, reduced fit,
+full-order refinement, results file) is `app.calibration`.
 """
 from __future__ import annotations
 
 import dataclasses
-import io as _io
 import time
-from pathlib import Path
 from typing import Callable
 
-import h5py
 import jax
 import jax.numpy as jnp
-import numpy as np
 import optax
 
 from ..dem import dynamics as dy
-from ..reduced import pod, rom
 from . import grad as gr
 
 OPTIMIZERS = ("lbfgs", "adam")
@@ -169,12 +162,12 @@ def relative_errors(values: dict[str, float], truth: dict[str, float]) -> dict[s
     return {n: abs(values[n] / truth[n] - 1.0) for n in values}
 
 
-def _chunk_of(n_steps: int, preferred: int = 100) -> int:
+def chunk_dividing(n_steps: int, preferred: int = 100) -> int:
     """Largest divisor of n_steps not above `preferred` (chunks must tile the run)."""
     return max(c for c in range(1, min(preferred, n_steps) + 1) if n_steps % c == 0)
 
 
-def _timed_value_and_grad(loss, params, repeats: int = 2) -> float:
+def value_and_grad_seconds(loss, params, repeats: int = 2) -> float:
     """Wall time (s) of one compiled loss + gradient evaluation, the cost of an iteration."""
     vg = jax.jit(jax.value_and_grad(loss)).lower(params).compile()
     jax.block_until_ready(vg(params))
@@ -182,119 +175,3 @@ def _timed_value_and_grad(loss, params, repeats: int = 2) -> float:
     for _ in range(repeats):
         jax.block_until_ready(vg(params))
     return (time.perf_counter() - t0) / repeats
-
-
-def run_calibration(config, out_dir) -> dict:
-    """Fit config.calibrate.parameters to a synthetic probe history and write DIR/<config.name>.h5.
-
-    Observation: full-order run (damping.run) at calibrate.true_values over calibrate.steps steps.
-    Start: true (1 + start_offset) for every parameter (the config's definition). With
-    calibrate.reduced, the fit runs through a calibrate.modes-mode POD basis of a damped
-    (damping.snapshot) full-order run at the start values, and is followed by a full-order check
-    at the fitted values; if that fit misses calibrate.tolerance (relative parameter error), a
-    full-order refinement uses the iterations left of calibrate.max_iterations. Prints one
-    progress line per iteration. Returns the summary written to the file's attributes.
-    """
-    from ..app import build, io
-
-    cal = config.calibrate
-    truth = cal.true_value_map
-    start = {n: v * (1.0 + cal.start_offset) for n, v in truth.items()}
-    unsupported = set(truth) - set(gr.MATERIAL_PARAMETERS)
-    if unsupported:
-        raise ValueError(f"calibrate.parameters: {sorted(unsupported)} not differentiable here; "
-                         f"use {list(gr.MATERIAL_PARAMETERS)}")
-    n_steps = int(cal.steps)
-    chunk = _chunk_of(n_steps)
-    t_total = time.perf_counter()
-    setup = build.build_setup(config, damping=config.damping.run)
-    model, probe = setup.model, setup.probe
-    as_params = lambda d: {n: jnp.float64(v) for n, v in d.items()}  # noqa: E731
-
-    # Synthetic observation: the full-order model at the true values.
-    recorder = gr.probe_recorder(model, [probe])
-    observed = np.asarray(jax.jit(lambda p: gr.probe_history(p, model, recorder, n_steps, chunk=chunk))(
-        as_params(truth))[:, 0, 2])
-    full_loss = probe_loss(model, probe, observed, n_steps, chunk=chunk)
-
-    def stop(values):
-        return max(relative_errors(values, truth).values()) <= cal.tolerance
-
-    def progress(phase):
-        def show(it: Iteration):
-            vals = "  ".join(f"{n} {v:.6g} ({100 * (v / truth[n] - 1.0):+.3f}%)" for n, v in it.values.items())
-            print(f"[{phase}] iter {it.iteration:3d}  loss {it.loss:.4e}  {vals}  {it.wall_time_s:.2f} s", flush=True)
-        return show
-
-    phases = []
-    summary: dict = {"steps": n_steps, "optimizer": cal.optimizer, "reduced": bool(cal.reduced)}
-    summary["cost_per_iteration_full_s"] = _timed_value_and_grad(full_loss, as_params(start))
-    current = dict(start)
-    if cal.reduced:
-        # Basis at the start values only: the truth is unknown to a real calibration.
-        snap_setup = build.build_setup(config, damping=config.damping.snapshot)
-        snap_model = gr.apply_parameters(snap_setup.model, as_params(start))
-        cmap = dy.full_map(snap_model)
-        stride = config.snapshots.stride if config.snapshots else 1
-        _, recording, _ = dy.simulate(snap_model, cmap, dy.initial_state(snap_model, cmap), n_steps,
-                                      setup.recorder(field_stride=stride))
-        basis = pod.pod_basis(recording.fields, np.asarray(model.free), n_modes=cal.modes)
-        rmap = rom.reduced_map(model, basis)  # also validates the basis (host-side checks)
-        k = rom.step_multiple(model.dt, rom.critical_time_step(rom.reduced_omega_max(model, rmap)),
-                              load_period=model.loads.fastest_period(), divides=n_steps)
-        summary["reduced_step_multiple"] = k
-        reduced_loss = probe_loss(model, probe, observed, n_steps, chunk=_chunk_of(n_steps // k), basis=basis.modes,
-                                  k=k)
-        summary["cost_per_iteration_reduced_s"] = _timed_value_and_grad(reduced_loss, as_params(start))
-        # The reduced model's optimum is off the truth by its own model error, so once its loss
-        # stops falling (1e-5 relative, two iterations) the remaining iterations go to full order.
-        res = calibrate(reduced_loss, current, optimizer=cal.optimizer, learning_rate=cal.learning_rate,
-                        max_iterations=cal.max_iterations, stop=stop, on_iteration=progress("reduced"),
-                        stall_iterations=2, stall_tol=1e-5)
-        phases.append(("reduced", res))
-        current = res.values
-        summary["reduced_phase_full_order_loss"] = float(jax.jit(full_loss)(as_params(current)))
-        print(f"[check] full-order loss at the reduced fit {summary['reduced_phase_full_order_loss']:.4e}", flush=True)
-    used = sum(r.iterations for _, r in phases)
-    if not stop(current) and used < cal.max_iterations:
-        res = calibrate(full_loss, current, optimizer=cal.optimizer, learning_rate=cal.learning_rate,
-                        max_iterations=cal.max_iterations - used, stop=stop, on_iteration=progress("full"))
-        phases.append(("full", res))
-        current = res.values
-    summary["full_order_loss"] = float(jax.jit(full_loss)(as_params(current)))
-    summary["iterations"] = sum(r.iterations for _, r in phases)
-    summary["phases"] = ",".join(f"{name}:{r.iterations}" for name, r in phases)
-    for name, r in phases:
-        # Measured per phase: an L-BFGS iteration may evaluate the loss more than once.
-        summary[f"{name}_mean_iteration_s"] = float(np.mean(r.iteration_times_s))
-        summary[f"{name}_stopped"] = r.stopped
-    summary["wall_time_s"] = time.perf_counter() - t_total
-    summary["optimizer_compile_time_s"] = sum(r.compile_time_s for _, r in phases)
-    errors = relative_errors(current, truth)
-    summary["max_relative_error"] = max(errors.values())
-    summary["converged"] = bool(stop(current))
-    print(f"[done] {summary['iterations']} iterations ({summary['phases']}), full-order loss "
-          f"{summary['full_order_loss']:.4e}, max parameter error {100 * summary['max_relative_error']:.3f}%, "
-          f"{summary['wall_time_s']:.1f} s", flush=True)
-
-    buf = _io.BytesIO()
-    with h5py.File(buf, "w") as f:
-        f.attrs["experiment"] = config.experiment
-        f.attrs["config"] = config.toml_text
-        f.attrs["package_version"] = __import__("jaxdem_pod").__version__
-        f.attrs["jax_version"] = jax.__version__
-        f.attrs["complete"] = True
-        g = f.create_group("calibration")
-        for n, v in current.items():
-            g.create_dataset(n, data=v).attrs["units"] = gr.PARAMETERS[n].split(" ")[0]
-            g.attrs[f"true_{n}"] = truth[n]
-            g.attrs[f"start_{n}"] = start[n]
-            g.attrs[f"relative_error_{n}"] = errors[n]
-        g.create_dataset("loss", data=np.concatenate([r.losses for _, r in phases])).attrs["units"] = "1"
-        g.create_dataset("iteration_time", data=np.concatenate([r.iteration_times_s for _, r in phases])
-                         ).attrs["units"] = "s"
-        g.create_dataset("observed", data=observed).attrs["units"] = "m"
-        for key, value in summary.items():
-            g.attrs[key] = value
-    io.atomic_write_bytes(Path(out_dir) / f"{config.name}.h5", buf.getvalue())
-    return summary

@@ -32,6 +32,8 @@ HERE = os.path.dirname(os.path.abspath(sys.argv[0]))
 REPO = os.path.abspath(os.path.join(HERE, "..", ".."))
 PACKING = os.path.join(REPO, "jaxdem_pod", "data", "beam.csv")
 FIXTURES = os.path.join(REPO, "tests", "fixtures")
+# The tension reference ships with the package: the uniaxial report compares with it.
+PACKAGE_DATA = os.path.join(REPO, "jaxdem_pod", "data")
 
 # ---------------------------------------------------------------------------------------------
 # Setup constants (experiments.md, Application 1 and 3; all SI)
@@ -291,7 +293,7 @@ else:
         % (TENSION_RATE * BEAM_LENGTH, DRIVE_WHERE, NS, DT, drive_err, n_bonds, version, command))
     arrays = dict(stress=stress, strain=strain, force_y=rec_fy, probe_displacement=rec_disp)
 
-out = OUT or os.path.join(FIXTURES, CFG["out"])
+out = OUT or os.path.join(PACKAGE_DATA if CASE == "tension" else FIXTURES, CFG["out"])
 os.makedirs(os.path.dirname(os.path.abspath(out)), exist_ok=True)
 np.savez_compressed(out, meta=np.array(meta), **arrays, **common)
 print("wrote %s (%d bytes)" % (out, os.path.getsize(out)))

@@ -212,8 +212,8 @@ class Schema:
         values.update({a: fn(values) for a, (_, fn) in exp.derived.items()})
         cfg = self._config(exp, name, values)
         for s in exp.sections:
-            if s.check is not None and values[s.name] is not None:
-                s.check(values[s.name])
+            if hasattr(values[s.name], "validate"):
+                values[s.name].validate()
         for check in exp.checks:
             check(cfg)
         return cfg

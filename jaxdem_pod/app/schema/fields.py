@@ -217,9 +217,9 @@ class Table:
     """A ``[section]`` of keys, read into the frozen dataclass ``cls``."""
 
     def __init__(self, cls, name: str, comment: str, notes: str = "", tag: Tag | None = None,
-                 optional: bool = False, check: Callable | None = None, resolve: Callable | None = None):
+                 optional: bool = False, resolve: Callable | None = None):
         self.cls, self.name, self.comment, self.notes = cls, name, comment, notes
-        self.tag, self.optional, self.check, self.resolve_paths = tag, optional, check, resolve
+        self.tag, self.optional, self.resolve_paths = tag, optional, resolve
         self.fields = fields_of(cls)
         self.names = [f.name for f in self.fields]
         self.by_name = {f.name: f for f in self.fields}
@@ -280,16 +280,17 @@ class Table:
 
 
 def table(name: str, comment: str, *, notes: str = "", tag: Tag | None = None, optional: bool = False,
-          check: Callable | None = None, resolve: Callable | None = None):
+          resolve: Callable | None = None):
     """Class decorator: a frozen dataclass of :func:`key` fields that is the section ``[name]``.
 
     ``comment`` heads the section in the commented TOML files, ``notes`` (Markdown) follows its
     table in docs/configs.md. ``optional``: absent means off (None), present (even empty) means
-    on with the class defaults. ``check(value)`` raises ConfigError on combinations of its keys;
-    ``resolve(value, base_dir)`` completes it once the whole config is read (e.g. file paths)."""
+    on with the class defaults. ``resolve(value, base_dir)`` completes it once the whole config
+    is read (e.g. file paths). A ``validate(self)`` method, if the class has one, raises
+    ConfigError on combinations of its keys."""
     def wrap(cls):
         cls = dataclasses.dataclass(frozen=True)(cls)
-        cls.__schema__ = Table(cls, name, comment, notes, tag, optional, check, resolve)
+        cls.__schema__ = Table(cls, name, comment, notes, tag, optional, resolve)
         return cls
     return wrap
 
@@ -297,7 +298,7 @@ def table(name: str, comment: str, *, notes: str = "", tag: Tag | None = None, o
 class ArrayOf:
     """A ``[[section]]`` array of groups, replaced as a whole when given."""
 
-    optional, check, resolve_paths = False, None, None
+    optional, resolve_paths = False, None
 
     def __init__(self, name: str, item, default: tuple, comment: str, notes: str = ""):
         self.name, self.item, self.comment, self.notes = name, item.__schema__, comment, notes
