@@ -509,3 +509,13 @@ def test_material_defaults_are_the_engines():
         if hasattr(m, f.name):
             assert getattr(m, f.name) == f.default, f.name
     assert (m.eps_soft, m.rel_kn_soft) == (law.eps_soft, law.rel_kn_soft)
+
+
+def test_key_types_and_sections_follow_their_protocols():
+    from jaxdem_pod.app.schema import ArrayOf, KeyType, Section
+    for exp in C.SCHEMA.experiments.values():
+        for sec in exp.sections:
+            assert isinstance(sec, Section), sec.name
+            fields = sec.item.fields if isinstance(sec, ArrayOf) else sec.fields
+            for f in fields:
+                assert isinstance(f.type, KeyType), (sec.name, f.name)

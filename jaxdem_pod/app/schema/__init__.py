@@ -9,11 +9,13 @@ whether they are up to date).
 """
 from . import docs
 from .core import RESOLVED_HEADER, Experiment, ExperimentConfig, Schema, Variant
-from .fields import ArrayOf, NameTable, Tag, group, key, section_of, table
+from .fields import KeyType, NameTable, group, key
+from .tables import ArrayOf, Section, Tag, section_of, table
 from .toml import dumps_toml
 from .values import (NAME, Check, ConfigError, Invalid, boolean, choice, fmt, int_list, integer, name_list, number,
                      positive_list, range2, text, vec3)
 
-__all__ = ["RESOLVED_HEADER", "Experiment", "ExperimentConfig", "Schema", "Variant", "ArrayOf", "NameTable", "Tag",
-           "group", "key", "section_of", "table", "dumps_toml", "NAME", "Check", "ConfigError", "Invalid", "boolean",
-           "choice", "fmt", "int_list", "integer", "name_list", "number", "positive_list", "range2", "text", "vec3"]
+__all__ = ["RESOLVED_HEADER", "Experiment", "ExperimentConfig", "Schema", "Variant", "ArrayOf", "KeyType", "NameTable",
+           "Section", "Tag", "group", "key", "section_of", "table", "docs", "dumps_toml", "NAME", "Check",
+           "ConfigError", "Invalid", "boolean", "choice", "fmt", "int_list", "integer", "name_list", "number",
+           "positive_list", "range2", "text", "vec3"]

@@ -13,7 +13,8 @@ from pathlib import Path
 from typing import Any, Callable, Iterable, Mapping
 
 from . import overrides as ov
-from .fields import section_of, table_of
+from .fields import table_of
+from .tables import section_of
 from .toml import dumps_toml, one_line
 from .values import NAME, ConfigError, choice, fmt
 

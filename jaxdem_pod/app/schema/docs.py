@@ -6,7 +6,8 @@ from collections import Counter
 from pathlib import Path
 
 from .core import Schema
-from .fields import ArrayOf, Group
+from .fields import Group
+from .tables import ArrayOf
 from .toml import dumps_toml, value_text
 from .values import NAME
 
