@@ -191,9 +191,6 @@ def test_uniaxial_smoke(tmp_path):
     assert "Full order vs YADE" in (tmp_path / "uniaxial_tension.md").read_text()
 
 
-@pytest.mark.xfail(strict=True, raises=ValueError,
-                   reason="reduced.adaptive._keep_fields keeps every damage frame (issue 15, engine half): "
-                          "more damage frames than field frames; drop this mark with that fix")
 def test_uniaxial_vtk_of_every_case(tmp_path):
     """output.vtk = true: the full and the adaptive cases as ParaView series with the damage."""
     overrides = ["time.steps=30", "adaptive.cycle_steps=[25]", "adaptive.n_snapshots=10", "adaptive.indicator=false",

@@ -89,11 +89,8 @@ class ReducedStep:
 
 
 def reduced_step(config: ExperimentConfig, model: dy.Model, rmap, divides: int) -> ReducedStep:
-    """The largest k with k dt within rom.safety of the reduced stable step and at least
-    rom.min_steps_per_period steps per load period, k a divisor of ``divides`` (so the records
-    land on the full runs' field steps)."""
-    omega = rom.reduced_omega_max(model, rmap)
-    dt_crit = rom.critical_time_step(omega)
-    k = rom.step_multiple(model.dt, dt_crit, safety=config.rom.safety, load_period=model.loads.fastest_period(),
-                          min_steps_per_period=config.rom.min_steps_per_period, divides=divides)
-    return ReducedStep(k, omega, dt_crit)
+    """`rom.stable_step_multiple` with the config's rom.safety and rom.min_steps_per_period, k a
+    divisor of ``divides`` (so the records land on the full runs' field steps)."""
+    return ReducedStep(*rom.stable_step_multiple(model, rmap, safety=config.rom.safety,
+                                                 min_steps_per_period=config.rom.min_steps_per_period,
+                                                 divides=divides))

@@ -92,8 +92,7 @@ def fit(ctx: Context) -> tuple[dict, dict, dict]:
                                        setup.recorder(field_stride=config.snapshots.stride), label="snapshots")
         basis = pod.pod_basis(recording.fields, np.asarray(model.free), n_modes=c.modes)
         rmap = rom.reduced_map(model, basis)  # also validates the basis (host-side checks)
-        k = rom.step_multiple(model.dt, rom.critical_time_step(rom.reduced_omega_max(model, rmap)),
-                              load_period=model.loads.fastest_period(), divides=n_steps)
+        k, _, _ = rom.stable_step_multiple(model, rmap, divides=n_steps)
         summary["reduced_step_multiple"] = k
         reduced_loss = cal.probe_loss(model, probe, observed, n_steps, chunk=cal.chunk_dividing(n_steps // k),
                                       basis=basis.modes, k=k)
