@@ -44,6 +44,8 @@ HERE = os.path.dirname(os.path.abspath(sys.argv[0]))
 REPO = os.path.abspath(os.path.join(HERE, "..", ".."))
 PACKING = os.path.join(REPO, "jaxdem_pod", "data", "beam.csv")
 FIXTURES = os.path.join(REPO, "tests", "fixtures")
+# The tension reference ships with the package: the uniaxial report compares with it.
+PACKAGE_DATA = os.path.join(REPO, "jaxdem_pod", "data")
 
 # ---------------------------------------------------------------------------------------------
 # Setup constants (experiments.md, Application 1 and 3; all SI)
@@ -385,7 +387,7 @@ if DIAG:
 if STEPS is not None and OUT is None:
     print("--steps without --out: no fixture written")
     sys.exit(0)
-out = OUT or os.path.join(FIXTURES, CFG["out"])
+out = OUT or os.path.join(PACKAGE_DATA if CASE == "tension" else FIXTURES, CFG["out"])
 os.makedirs(os.path.dirname(os.path.abspath(out)), exist_ok=True)
 np.savez_compressed(out, meta=np.array(meta), **arrays, **common)
 print("wrote %s (%d bytes)" % (out, os.path.getsize(out)))
