@@ -179,7 +179,7 @@ class Context:
 
         try:
             state, _, timings = dy.simulate(model, cmap, state, n_steps - done, recorder, k=k, chunk=chunk,
-                                            ke_limit=self._ke_limit(model), on_chunk=on_chunk,
+                                            ke_limit=self.ke_limit(model), on_chunk=on_chunk,
                                             contact_manager=contacts)
         except dy.SimulationBlowUp as err:
             bar.close()
@@ -197,7 +197,7 @@ class Context:
         bar = self.progress_bar(n_steps, f"{label} (batch of {len(models)})")
         last = [0]
 
-        def on_chunk(info: sweep.BatchChunkInfo):
+        def on_chunk(info: dy.ChunkInfo):
             bar.update(info.done - last[0])
             last[0] = info.done
 
@@ -205,24 +205,15 @@ class Context:
         try:
             _, recs, timings = sweep.run_batch(models, cmaps, states, n_steps, recorder, k=k,
                                                chunk=self.config.time.chunk,
-                                               ke_limits=[self._ke_limit(m) for m in models], on_chunk=on_chunk,
+                                               ke_limits=[self.ke_limit(m) for m in models], on_chunk=on_chunk,
                                                candidates=candidates, devices=devices)
         finally:
             bar.close()
         return recs, timings
 
-    def _ke_limit(self, model: dy.Model) -> float | None:
-        """Kinetic energy no physical run of this model reaches: ke_growth_limit times that of the
-        whole specimen moving at the fastest prescribed speed."""
-        loads = model.loads
-        speed = float(np.max(np.abs(np.asarray(loads.velocity)), initial=0.0))
-        amp = np.asarray(loads.sine_amplitude)
-        if amp.size:
-            speed = max(speed, float(np.max(np.abs(amp).max(axis=1) * 2 * np.pi * np.asarray(loads.sine_frequency))))
-        if speed == 0:
-            return None
-        mass = float(np.sum(np.asarray(model.material.density) * np.asarray(model.volumes)))
-        return self.config.run.ke_growth_limit * 0.5 * mass * speed ** 2
+    def ke_limit(self, model: dy.Model) -> float | None:
+        """The blow-up guard of this experiment's runs: `dy.kinetic_energy_limit` with run.ke_growth_limit."""
+        return dy.kinetic_energy_limit(model, self.config.run.ke_growth_limit)
 
     def finish(self) -> Path:
         return self.writer.finish()
