@@ -123,6 +123,7 @@ def sparse_nnls(a: np.ndarray, b: np.ndarray, tolerance: float, max_active: int 
     def drop(q, r, active, keep):
         for pos in np.flatnonzero(~keep)[::-1]:
             q, r = scipy.linalg.qr_delete(q, r, int(pos), which="col")
+            q, r = q[:, :r.shape[1]], r[:r.shape[1]]  # stay economic (a square q keeps a spare column)
         return q, r, [c for c, kk in zip(active, keep) if kk]
 
     for j in dict.fromkeys(int(c) for c in start):
@@ -134,33 +135,49 @@ def sparse_nnls(a: np.ndarray, b: np.ndarray, tolerance: float, max_active: int 
         z = solve(q, r)
     w[active] = z
     residual = b - a[:, active] @ z if active else b.copy()
-    while np.linalg.norm(residual) > tolerance * b_norm and len(active) < max_active:
+    single = False  # after a batch that made no progress, add one column at a time (Lawson-Hanson)
+    for _ in range(4 * n + 10):  # LH terminates in exact arithmetic; the cap guards round-off cycles
+        if np.linalg.norm(residual) <= tolerance * b_norm or len(active) >= max_active:
+            break
         grad = a.T @ residual
         grad[active] = -np.inf
-        batch = max(1, min(int(growth * len(active)), max_active - len(active)))
-        picks = [int(j) for j in np.argsort(grad)[::-1][:batch] if grad[j] > 0]
-        grown = False
+        batch = 1 if single else max(1, min(int(growth * len(active)), max_active - len(active)))
+        floor = 1e-14 * float(np.abs(grad[np.isfinite(grad)]).max(initial=0.0))
+        picks = [int(j) for j in np.argsort(grad)[::-1][:batch] if grad[j] > floor]
+        new = []
         for j in picks:
             q, r, ok = add(q, r, j)
             if ok:
                 active.append(j)
-                grown = True
-        if not grown:
+                new.append(j)
+        if not new:
             break  # no column improves the fit
+        before = float(np.linalg.norm(residual))
         z = solve(q, r)
         while np.any(z <= 0):
-            # Step back to the boundary of the feasible set and drop the columns that hit zero.
             wa = w[active]
+            fresh = np.isin(active, new)
+            if np.any(fresh & (z <= 0)):
+                # A column that entered at zero weight and wants a negative one: it goes back out.
+                q, r, active = drop(q, r, active, ~(fresh & (z <= 0)))
+                new = [j for j in new if j in active]
+                z = solve(q, r)
+                continue
+            # Step back to the boundary of the feasible set and drop the columns that hit zero.
             neg = z <= 0
             alpha = np.min(wa[neg] / (wa[neg] - z[neg]))
             wa = wa + alpha * (z - wa)
-            keep = wa > 1e-14 * max(1.0, float(wa.max()))
+            keep = (wa > 1e-14 * max(1.0, float(wa.max()))) | (fresh & (z > 0))
             w[active] = np.where(keep, wa, 0.0)
             q, r, active = drop(q, r, active, keep)
             z = solve(q, r)
         w[:] = 0.0
         w[active] = z
         residual = b - a[:, active] @ z
+        progress = float(np.linalg.norm(residual)) < before * (1 - 1e-13)
+        if single and not progress:
+            break  # round-off: nothing left to gain
+        single = not progress
     return w, float(np.linalg.norm(residual) / b_norm)
 
 
