@@ -119,3 +119,51 @@ def test_linearisation_sees_the_prescribed_velocity_the_step_sees(setting):
     assert np.abs(forward - backward).max() > 1e-9 * scale  # the two conventions are distinguishable here
     np.testing.assert_allclose(np.asarray(rom.reduced_stiffness(model, rmap, state)), forward, rtol=0,
                                atol=1e-12 * scale)
+
+
+def test_step_multiple_keeps_the_driven_face_one_base_step_ahead(setting):
+    """dy.prescribed_motion: the velocity the force sees on prescribed DOFs is the forward difference
+    over dt at k = 1 and (u_p(t + dt_b) - u_p(t + dt_b - dt)) / dt for dt = k dt_b, so the shear the
+    bonds accumulate over n steps telescopes to u_p(t_(n-1) + dt_b) - u_p(dt_b - dt): one base step
+    ahead, as in the full model, whatever k."""
+    block, _, fixed, driven, _, _, _ = setting
+    loads = ld.LoadBuilder(block.n_spheres).fix(fixed).sine(driven, (0, 0, 1), 2e-6, 2.5e3).build()
+    model, _ = md.build_model(block, cpm.CpmMaterial(never_damage=True), loads, BEAM_DT)
+    lp = model.loads.displacement
+    j = int(np.flatnonzero(~np.asarray(model.free))[-1])
+    for k in (1, 3):
+        dt = k * BEAM_DT
+        v = np.array([np.asarray(dy.prescribed_motion(model, n * dt, k)[1])[j] for n in range(40)])
+        np.testing.assert_allclose(np.sum(v * dt), float(lp(39 * dt + BEAM_DT)[j] - lp(BEAM_DT - dt)[j]), rtol=1e-9)
+        np.testing.assert_allclose(v[7], float((lp(7 * dt + BEAM_DT)[j] - lp(7 * dt + BEAM_DT - dt)[j]) / dt),
+                                   rtol=1e-12)
+
+
+def test_step_multiple_costs_little_accuracy(block):
+    """An undamped elastic vibration (2e-6 m at 2.5 kHz, ramped in over a period) in a 10-mode POD
+    basis of the damped run: Eq. 24 against the full run is 0.63 % at k = 1 and stays within 20 % of
+    that at k = 3 (0.71 %; with the driven face leading by k base steps it was 11 %)."""
+    from jaxdem_pod.app import metrics
+
+    fixed = sp.spheres_near_plane(block, "y", -0.05, 7e-3)
+    driven = sp.spheres_near_plane(block, "y", 0.05, 7e-3)
+    probe = sp.nearest_sphere(block, (0.0, 0.0, 0.0))
+    material = cpm.CpmMaterial(eps_crack_onset=1e-2)
+    loads = ld.LoadBuilder(block.n_spheres).fix(fixed).sine(driven, (0, 0, 1), 8e-6, 2.5e3, ramp_periods=1).build()
+    undamped, _ = md.build_model(block, material, loads, BEAM_DT, damping=0.0)
+    damped, _ = md.build_model(block, material, loads, BEAM_DT, damping=0.3)
+    cmap = dy.full_map(undamped)
+
+    def rec(stride):
+        return dy.make_recorder(block.n_spheres, [probe], [driven], field_stride=stride, energy=False)
+
+    _, snaps, _ = dy.simulate(damped, cmap, dy.initial_state(damped, cmap), 1000, rec(1), chunk=500)
+    _, full, _ = dy.simulate(undamped, cmap, dy.initial_state(undamped, cmap), 2400, rec(6), chunk=600)
+    rmap = rom.reduced_map(undamped, pod.pod_basis(snaps.fields, np.asarray(undamped.free), n_modes=10))
+    rmse = {}
+    for k in (1, 3):
+        _, red, _ = dy.simulate(undamped, rmap, dy.initial_state(undamped, rmap), 2400 // k, rec(6 // k), k=k,
+                                chunk=600 // k)
+        rmse[k] = metrics.rmse_percent(full.fields, red.fields)
+    assert rmse[1] < 1.0
+    assert rmse[3] < 1.2 * rmse[1]

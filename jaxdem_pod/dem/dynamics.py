@@ -226,23 +226,30 @@ def local_damping(a, qdot, dt, damping):
     return a * (1.0 - damping * jnp.sign(a * (qdot + 0.5 * dt * a)))
 
 
-def prescribed_motion(model: Model, t, dt):
-    """Prescribed displacement at t, the velocity the force sees, on-step velocity and acceleration [3N].
+def prescribed_motion(model: Model, t, k: int = 1):
+    """Prescribed displacement at t, the velocity the force sees, on-step velocity and acceleration [3N]
+    for a step of dt = k model.dt (s).
 
-    The force at step n sees (u_p(t_n+1) - u_p(t_n)) / dt on prescribed DOFs: YADE sets a kinematic
-    body's velocity before the step, so its shear increments run one step ahead. Matching that
-    convention takes the beam's probe error against YADE from 2.7% to 0.16% (tests/yade/README.md).
-    Every force evaluation at a state (the step, linearisations, training replays) uses it.
+    The force at step n sees (u_p(t_n + dt) - u_p(t_n)) / dt on prescribed DOFs at k = 1: YADE sets
+    a kinematic body's velocity before the step, so its shear increments run one step ahead.
+    Matching that convention takes the beam's probe error against YADE from 2.7% to 0.16%
+    (tests/yade/README.md). A step of k > 1 keeps the lead at one base step:
+    (u_p(t + model.dt) - u_p(t + model.dt - dt)) / dt, so the accumulated shear on the driven face
+    is u_p one base step ahead as in the full model, not k (the forward difference over dt made
+    the reduced runs at k = 3-5 several times less accurate than at k = 1). Every force evaluation
+    at a state (the step, linearisations, training replays) uses it.
     """
     lp = model.loads.displacement
+    dt = k * model.dt
     up, um, uf = lp(t), lp(t - dt), lp(t + dt)
-    return up, (uf - up) / dt, (uf - um) / (2 * dt), (uf - 2 * up + um) / (dt * dt)
+    v_force = (uf - up) / dt if k == 1 else (lp(t + model.dt) - lp(t + model.dt - dt)) / dt
+    return up, v_force, (uf - um) / (2 * dt), (uf - 2 * up + um) / (dt * dt)
 
 
-def force_inputs(model: Model, cmap, state: State, dt):
+def force_inputs(model: Model, cmap, state: State, k: int = 1):
     """(u, v, prescribed): the displacements [3N] (m) and velocities [3N] (m/s) the force at
-    `state` sees for a step of dt (s), and `prescribed_motion` there."""
-    prescribed = prescribed_motion(model, state.n * model.dt, dt)
+    `state` sees for a step of k model.dt, and `prescribed_motion` there."""
+    prescribed = prescribed_motion(model, state.n * model.dt, k)
     u = jnp.where(model.free, cmap.displacement(state.q), prescribed[0])
     v = jnp.where(model.free, cmap.velocity(state.qdot), prescribed[1])
     return u, v, prescribed
@@ -252,7 +259,7 @@ def step_force(model: Model, cmap, state: State, k: int):
     """What the step of size k model.dt from `state` evaluates: (u [3N], f [3N], new bond and
     contact histories, law outputs (bonds, contacts), prescribed (u_p, v_force, v_on, a_on))."""
     dt = k * model.dt
-    u, v, prescribed = force_inputs(model, cmap, state, dt)
+    u, v, prescribed = force_inputs(model, cmap, state, k)
     f, bonds, contacts, outs = internal_force(model, u, v, dt, state.bonds, state.contacts, state.n)
     return u, f, bonds, contacts, outs, prescribed
 

@@ -245,7 +245,7 @@ class _Runner:
         n_modes = min(self.n_modes, snaps.fields.shape[0])
         basis = pod.pod_basis(snaps.fields, np.asarray(self.model.free), n_modes=n_modes)
         self.bases.append(basis)
-        u_switch, _, _ = dy.force_inputs(self.model, dy.full_map(self.model), self.state, self.model.dt)
+        u_switch, _, _ = dy.force_inputs(self.model, dy.full_map(self.model), self.state)
         self.rmap, self.state, sw = enter_reduced(self.model, basis, self.state, self.lifting)
         self.reduced_bases.append(np.asarray(self.rmap.basis))
         self.switches.append(sw)

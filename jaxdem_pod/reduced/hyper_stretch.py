@@ -155,7 +155,7 @@ class HyperStretches:
         histories from the sub-model, the others caught up over the whole stretch."""
         m = self.model
         state = dataclasses.replace(stretch.frozen, q=sub_state.q, qdot=sub_state.qdot, n=sub_state.n)
-        u_end, _, _ = dy.force_inputs(m, rmap, state, m.dt)
+        u_end, _, _ = dy.force_inputs(m, rmap, state)
         caught = _catch_up(m, stretch.frozen, stretch.u_start, u_end, sub_state.n)
         grew = np.asarray(caught.bonds.kappa) > np.asarray(stretch.frozen.bonds.kappa)
         grew[stretch.sub.bonds_kept] = False

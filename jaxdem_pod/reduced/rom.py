@@ -131,7 +131,7 @@ def static_lifting(model: dy.Model, state: dy.State, direction, *, rtol: float =
 def _lifting_solve(model, state, d, x0, rtol, max_iterations):
     """(psi, relative residual) of K_ff psi = -K_fp d, one compiled call (linearisation included)."""
     cmap = dy.full_map(model)
-    u, v, _ = dy.force_inputs(model, cmap, state, model.dt)
+    u, v, _ = dy.force_inputs(model, cmap, state)
     free = model.free
     kop = stiffness_operator(model, state, u, v, model.dt)
 
@@ -148,7 +148,7 @@ def _lifting_solve(model, state, d, x0, rtol, max_iterations):
 def full_omega_max(model: dy.Model, state: dy.State, iterations: int = 200, seed: int = 0) -> float:
     """Largest natural frequency (rad/s) of the full model, by power iteration on M^-1 K."""
     cmap = dy.full_map(model)
-    u, v, _ = dy.force_inputs(model, cmap, state, model.dt)
+    u, v, _ = dy.force_inputs(model, cmap, state)
     kop = stiffness_operator(model, state, u, v, model.dt)
     m = model.dof_masses()
     free = model.free
@@ -171,7 +171,7 @@ def reduced_stiffness(model: dy.Model, rmap: ReducedMap, state: dy.State | None 
     """Phi^T K Phi [m, m] from m Jacobian-vector products of the force (K is never assembled)."""
     if state is None:
         state = dy.initial_state(model, rmap)
-    u, v, _ = dy.force_inputs(model, rmap, state, model.dt)
+    u, v, _ = dy.force_inputs(model, rmap, state)
     kop = stiffness_operator(model, state, u, v, model.dt)
     kphi = jax.jit(jax.vmap(kop, in_axes=1, out_axes=1))(rmap.basis)
     kr = rmap.basis.T @ kphi
