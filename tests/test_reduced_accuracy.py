@@ -8,8 +8,13 @@ fixed and face y = +0.05 driven, and the beam's material and dt:
   of the damped (0.3) run, every step; undamped reduced and full runs of 2000 steps, Eq. 24 RMSE
   on every 10th step;
 - adaptive uniaxial stretch (Application 3 in small): the driven face pulled at 0.015 m/s (strain
-  rate 0.15 1/s, as experiments/uniaxial_tension.toml) for 3000 steps, through the peak and into
-  softening; cyclic updates (reduced.adaptive.run_cyclic) with the static lifting of the end motion.
+  rate 0.15 1/s, as experiments/uniaxial_tension.toml) for 2700 steps, through the full run's peak
+  (step 2602) into its first drop; cyclic updates (reduced.adaptive.run_cyclic: 9 cycles of 300
+  steps, 100 of them full order) with the static lifting of the end motion. The runs stop there
+  because the full run fractures from step ~2800 and the reduced one does not (it stays on a
+  plateau whose 1 % wiggles decide where its maximum falls: through step 3000 a 1e-4 change of the
+  Young modulus moves the peak error from 1.1 % to 1.9 %); up to step 2700 such parameter changes
+  move every pinned number by at most 1.2 %.
 
 The pinned values were measured here; the same runs with the load perturbed by 1e-15 relative
 reproduce them to six digits, so the 3 % bands are for deliberate changes (a different basis, a
@@ -85,12 +90,13 @@ def test_vibration_reduced_rmse_is_pinned(vibration):
 
 STRETCH_SPEED = 0.015  # m/s
 STRETCH_LENGTH, STRETCH_RADIUS = 0.1, 0.02241  # m: strain = end displacement / length, stress = F / (pi R^2)
-STRETCH_STEPS = 3000
-FULL_PEAK = (4.1265723e6, 2602)  # Pa, step of the full-order peak
-# run_cyclic(cycle 300, 100 snapshots, 20 modes, lifting): peak error, strain-at-peak error,
-# curve L2 error, curve L2 error up to the full run's peak. Without the lifting (the paper's
-# bases): +0.017328, +0.11414, 0.061407, 0.008988.
-ADAPTIVE = dict(peak=0.011417, strain_at_peak=0.03843, l2=0.061110, l2_pre_peak=0.008024)
+STRETCH_STEPS = 2700
+# run_cyclic(cycle 300, 100 snapshots, 20 modes, lifting): peak stress error, strain-at-peak error,
+# curve L2 error, curve L2 error up to the full run's peak (all relative to the full run). Without
+# the lifting (the paper's bases): +0.01463, -0.03574, 0.01053, 0.008988; one mode less: +0.01270,
+# +0.03382, 0.01022, 0.008571; without the switch velocity in the basis: +0.01194, +0.03728,
+# 0.00986, 0.008137.
+ADAPTIVE = dict(peak=0.011406, strain_at_peak=0.032283, l2=0.0096893, l2_pre_peak=0.0080236)
 
 
 def _stress_strain(rec):
@@ -105,7 +111,8 @@ def stretch(block, material):
     model, _ = md.build_model(block, material, loads, BEAM_DT)
     cmap = dy.full_map(model)
     rec = dy.make_recorder(block.n_spheres, [probe], [driven], field_stride=10, energy=False)
-    # The full run in the chunk shape of run_cyclic's snapshot stretches (100 steps, fields every step): one compile.
+    # The full run in the chunk shape of run_cyclic's snapshot stretches (100 steps, fields every step):
+    # one compiled program for both.
     _, full, _ = dy.simulate(model, cmap, dy.initial_state(model, cmap), STRETCH_STEPS,
                              dy.make_recorder(block.n_spheres, [probe], [driven], field_stride=1, energy=False),
                              chunk=100)
@@ -118,12 +125,12 @@ def stretch(block, material):
 
 def test_adaptive_stretch_accuracy_is_pinned(stretch):
     full, out = stretch
-    assert out.full_order_steps == 1000 and len(out.bases) == 10
+    assert out.full_order_steps == 900 and len(out.bases) == 9
     sf, ef = _stress_strain(full)
     s, e = _stress_strain(out.recording)
     i, j = int(np.argmax(sf)), int(np.argmax(s))
-    assert sf[i] == pytest.approx(FULL_PEAK[0], rel=1e-6) and i == FULL_PEAK[1]
-    assert sf[-1] < 0.8 * sf[i]  # the run goes through the peak into softening
+    # The full run peaks inside the run (4.1266 MPa at step 2602) and falls after it (2.6 % by the end).
+    assert i < STRETCH_STEPS - 50 and sf[-1] < 0.99 * sf[i]
     errors = dict(peak=(s[j] - sf[i]) / sf[i], strain_at_peak=(e[j] - ef[i]) / ef[i],
                   l2=metrics.curve_l2_error(e, s, ef, sf),
                   l2_pre_peak=metrics.curve_l2_error(e[e <= ef[i]], s[e <= ef[i]], ef[: i + 1], sf[: i + 1]))

@@ -9,10 +9,13 @@ nothing (velocities are set at its end), so our step m is YADE's step m + 1: YAD
 Tension runs at +0.05 1/s, compression at -0.5 1/s (both read off the fixture's strains), damping
 0.4, dt 0.8 of the P-wave step.
 
-The tolerances are just above what was measured here (YADE vs us, and the worst of four runs of
-ours whose initial velocities were perturbed by 1e-15 relative: once damage spreads the curve is
-chaotic at the 1e-4 level, so a rounding change of the compiler must not fail the test). Numbers in
-the comments: measured vs YADE / worst perturbed run.
+The tolerances are just above what was measured here: YADE vs us, and the worst of seven other
+runs of ours that differ from it by rounding only (initial velocities perturbed by 1e-15 relative,
+four runs; the normal strain as (d - L0) / L0, with YADE's cancellation; the end speed as a
+backward difference, equal to the forward one up to rounding for a constant speed; the damping
+factor rearranged). Once damage spreads the curves are chaotic at the 1e-4 level, so a rounding
+change must not fail the test; a parameter change of 1e-4 does (below). Numbers in the
+comments: measured vs YADE / worst of the rounding variants.
 """
 import json
 from pathlib import Path
@@ -34,16 +37,17 @@ CHUNK = 1000
 # (last YADE step of the window, largest relative stress error per 10-step sample in it).
 TENSION_WINDOWS = [
     (100, 3e-9),     # 2.1e-9 / 2.1e-9: the same arithmetic up to YADE's rounding of its positions
-    (400, 6e-5),     # 4.3e-5 / 4.3e-5
-    (2000, 1e-4),    # 7.1e-5 / 7.1e-5 (pre-peak damage)
-    (3300, 3.5e-4),  # 1.1e-4 / 2.4e-4 (through the peak at step 2970)
-    (4000, 2e-3),    # 8.1e-4 / 1.3e-3 (softening to 82 % of the peak)
-    (5520, 7.5e-3),  # 2.8e-3 / 5.0e-3 (to YADE's stop, the first sample below half the peak)
+    (400, 6e-5),     # 4.3e-5 / 4.7e-5
+    (2000, 1e-4),    # 7.1e-5 / 7.1e-5 (damage starts)
+    (2970, 3e-4),    # 1.1e-4 / 2.3e-4 (to the peak at step 2970)
+    (3600, 1.1e-3),  # 1.4e-4 / 8.3e-4 (just after the peak)
+    (4000, 1.7e-3),  # 8.1e-4 / 1.3e-3 (softening to 82 % of the peak)
+    (5520, 8e-3),    # 2.8e-3 / 6.3e-3 (to YADE's stop, the first sample below half the peak)
 ]
 COMPRESSION_WINDOWS = [
-    (100, 1e-10),    # 4.4e-11 / 4.4e-11
+    (100, 1e-10),    # 4.4e-11 / 4.7e-11
     (400, 3e-6),     # 1.5e-6 / 1.5e-6
-    (1000, 2.5e-4),  # 1.5e-4 / 1.3e-4
+    (1000, 2.5e-4),  # 1.5e-4 / 1.5e-4
     (5000, 8e-4),    # 4.9e-4 / 6.5e-4
     (7990, 1.5e-3),  # 9.1e-4 / 1.1e-3 (to YADE's stop at strain -5e-3)
 ]
@@ -130,17 +134,17 @@ def _check_windows(rows, ours, windows, what):
 def test_setup_matches_yade(yade, runs):
     packing, curves = yade
     assert runs["tension"]["rate"] == 0.05 and runs["compression"]["rate"] == -0.5
-    # YADE ran iters - 1 steps after its idle step 0; our runs cover every row.
-    for mode in runs:
-        assert rows_of(curves, mode)[-1, 0] == curves[mode]["iters"] - 1 < RUN_STEPS[mode]
+    for mode in runs:  # our runs cover every row of YADE's (its last: 5520 and 7990)
+        assert rows_of(curves, mode)[-1, 0] <= RUN_STEPS[mode]
     bonds = runs["tension"]["model"].bonds
-    assert bonds.size == curves["nBonds"] == 5042
+    assert bonds.size == curves["nBonds"]
     l0 = np.linalg.norm(np.asarray(sl.stack3(bonds.sep0)), axis=1)
     assert np.mean(l0 / np.asarray(bonds.r_sum)) == pytest.approx(curves["meanRefLenOverSumR"], rel=1e-12)
-    # No late contacts form in either run (YADE: 5042 real interactions, all cohesive, at the end).
+    # At the end YADE has as many real interactions as bonds, all cohesive; ours: the bonds (which
+    # cannot break with damLaw 1) and no late contact in either run.
     for mode, run in runs.items():
-        assert curves[mode]["nReal"] == curves[mode]["nCoh"] == 5042
         assert run["r"].damage[:, 2].max() == 0 and run["rebuilds"] == 0, mode
+        assert curves[mode]["nReal"] == curves[mode]["nCoh"] == run["model"].bonds.size
 
 
 @pytest.mark.parametrize("mode,tol", [("tension", 2e-9), ("compression", 5e-11)])
@@ -157,18 +161,18 @@ def test_tension_curve_sample_by_sample(yade, runs):
     rows = rows_of(yade[1], "tension")
     stress, _ = _at_rows(runs["tension"], rows)
     _check_windows(rows, stress, TENSION_WINDOWS, "tension")
-    # Whole curve: 4.5e-4 / 6.6e-4.
-    assert metrics.relative_l2(stress, rows[:, 2]) <= 8e-4
+    # Whole curve: 4.5e-4 / 8.3e-4.
+    assert metrics.relative_l2(stress, rows[:, 2]) <= 1.1e-3
 
 
 def test_tension_peak(yade, runs):
-    """Peak 3.44125 MPa vs YADE's 3.44112 MPa: 3.6e-5 (perturbed runs: within 3.6e-5) at the same
-    sample, step 2970; strain there equal to YADE's rounding (1.3e-9)."""
+    """Peak 3.44125 MPa vs YADE's 3.44112 MPa: 3.6e-5 (rounding variants: within 6.7e-5) at the same
+    sample, step 2970 (in every variant); strain there equal up to YADE's rounding (1.3e-9)."""
     rows = rows_of(yade[1], "tension")
     stress, strain = _at_rows(runs["tension"], rows)
     i_yade, i_ours = int(np.argmax(rows[:, 2])), int(np.argmax(stress))
-    assert rows[i_ours, 0] == rows[i_yade, 0] == 2970
-    assert abs(stress[i_ours] / rows[i_yade, 2] - 1) <= 5e-5
+    assert rows[i_ours, 0] == rows[i_yade, 0]
+    assert abs(stress[i_ours] / rows[i_yade, 2] - 1) <= 1e-4
     assert abs(strain[i_ours] / rows[i_yade, 1] - 1) <= 2e-9
     # At full resolution our peak lies within one sample interval of it and the curve softens after.
     full = runs["tension"]["stress"]
@@ -189,12 +193,12 @@ def test_compression_curve_sample_by_sample(yade, runs):
 def test_compression_has_no_peak_before_yade_stops(yade, runs):
     """With rotations blocked the compressive stress still rises at -5e-3 (cpm-law 10: no peak, fc/ft
     > 21): in both codes the extreme is the last sample, step 7990, -73.6128 vs -73.5918 MPa, 2.9e-4
-    (perturbed runs: within 2.9e-4); strain there 2.4e-11 apart."""
+    (rounding variants: within 3.7e-4); strain there 2.4e-11 apart."""
     rows = rows_of(yade[1], "compression")
     stress, strain = _at_rows(runs["compression"], rows)
     i_yade, i_ours = int(np.argmin(rows[:, 2])), int(np.argmin(stress))
-    assert i_ours == i_yade == len(rows) - 1 and rows[i_yade, 0] == 7990
-    assert abs(stress[i_ours] / rows[i_yade, 2] - 1) <= 4e-4
+    assert i_ours == i_yade and i_ours == len(rows) - 1
+    assert abs(stress[i_ours] / rows[i_yade, 2] - 1) <= 5e-4
     assert abs(strain[i_ours] / rows[i_yade, 1] - 1) <= 5e-11
     # Sampled every 100 steps the magnitude rises all the way (at 10 steps it wobbles by ~1 kPa).
-    assert np.all(np.diff(stress[9::10]) < 0) and np.all(np.diff(rows[9::10, 2]) < 0)
+    assert np.all(np.diff(stress[9::10]) < 0)

@@ -92,7 +92,7 @@ def vibration(request, beam):
 def test_beam_setup_matches_yade(beam, vibration):
     spec, fixed, driven, probe = beam
     _, model, contacts, ref, out = vibration
-    assert model.bonds.size == int(ref["n_bonds"]) == 11173
+    assert model.bonds.size == int(ref["n_bonds"])
     assert probe == int(ref["probe_index"])
     np.testing.assert_array_equal(np.sort(fixed), np.sort(ref["fixed_index"]))
     np.testing.assert_array_equal(np.sort(driven), np.sort(ref["driven_index"]))
@@ -175,7 +175,7 @@ def test_beam_tension_peak_and_curve_l2_match_yade(tension):
     ref, _, stress, strain = tension
     y_stress, y_strain = -ref["stress"], ref["strain"]
     i_yade, i_ours = int(np.argmax(y_stress)), int(np.argmax(stress))
-    assert i_ours == i_yade == 2463
+    assert i_ours == i_yade
     assert abs(stress[i_ours] / y_stress[i_yade] - 1) <= 5e-11
     assert abs(strain[i_ours] / y_strain[i_yade] - 1) <= 1e-9
     assert stress[i_ours] == pytest.approx(4.20016e6, rel=2e-6)
