@@ -27,7 +27,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-import jaxdem_pod  # noqa: F401
+import jaxdem_pod
 from jaxdem_pod.app import metrics
 from jaxdem_pod.dem import cpm, dynamics as dy, loads as ld, model as md, specimen as sp
 
@@ -68,7 +68,7 @@ def _yade_convention_run(model, state, probe_dofs):
     mass, free = model.dof_masses(), model.free
 
     def step(state, _):
-        v_drive = dy.prescribed_motion(model, state.n * model.dt, model.dt)[1]
+        v_drive = dy.prescribed_motion(model, state.n * model.dt)[1]
         new, rec = dy.leapfrog_step(model, cmap, recorder, 1, state)
         v_half = jnp.where(free, new.qdot, v_drive)
         return new, dict(u=new.q[probe_dofs], v=new.qdot[probe_dofs], ke=0.5 * jnp.sum(mass * v_half * v_half),
@@ -137,7 +137,7 @@ def tension(beam):
     of step n pair the force on the driven spheres computed from u(t_n) with the end displacement
     u_p(t_n), as app/uniaxial.py and the fixture do."""
     spec, fixed, driven, probe = beam
-    ref = np.load(FIXTURES / "yade_beam_tension.npz")
+    ref = np.load(Path(jaxdem_pod.__file__).parent / "data" / "yade_beam_tension.npz")
     loads = ld.LoadBuilder(spec.n_spheres).fix(fixed).constant_velocity(driven, (0.0, END_SPEED, 0.0)).build()
     model, contacts = md.build_model(spec, cpm.CpmMaterial(), loads, float(ref["dt"]))
     cmap = dy.full_map(model)
