@@ -23,6 +23,8 @@ DOCS = ROOT / "docs" / "configs.md"
 FILES = {
     "beam_vibration": dict(experiment="beam_vibration"),
     "plate_density_sweep": dict(experiment="plate_density_sweep"),
+    "beam_vibration_elastic": dict(experiment="beam_vibration"),
+    "plate_density_sweep_elastic": dict(experiment="plate_density_sweep"),
     "uniaxial_tension": dict(experiment="uniaxial", uniaxial_mode="tension"),
     "uniaxial_compression": dict(experiment="uniaxial", uniaxial_mode="compression"),
     "calibrate_beam": dict(experiment="calibrate"),

@@ -37,7 +37,14 @@ def test_beam_smoke_run_schema_and_info(tmp_path, capsys):
             assert g.attrs["wall_time_s"] > 0 and g.attrs["compile_time_s"] > 0
         assert f["full_undamped"]["time"].shape == (50,)
         np.testing.assert_allclose(np.diff(f["full_undamped"]["time"][()]), 7.545e-7, rtol=1e-12)
+        for case in ("full_undamped", "full_damped"):   # full order: per-sphere damage at the field frames
+            d = f[case]["extra/damage_fields"]
+            assert d.shape == (f[case]["field_steps"].shape[0], n_spheres) and 0 <= d[:].min() <= d[:].max() <= 1
         rom = f["rom_m5"]
+        a = rom.attrs
+        # The best 5-mode basis <= this basis' projection <= the run itself (Eq. 24, %).
+        assert 0 <= a["rmse_lower_bound_percent"] <= a["rmse_projection_percent"] <= a["rmse_percent"]
+        assert a["rmse_global_percent"] > 0 and a["rmse_frames"] == 5
         assert rom["modes"].shape == (3 * n_spheres, 5) and rom["pod_values"].shape[0] >= 5
         k = rom.attrs["k"]
         assert rom["dt"][()] == k * 7.545e-7 and rom["time"].shape == (50 // k,)

@@ -178,12 +178,21 @@ def test_plate_experiment_smoke(tmp_path):
         assert root["full/rho3680/time"].shape == (60,)
         for name in names:
             if name.split("/")[0] in ("rom", "own_basis", "kfold"):
-                assert np.isfinite(root[name].attrs["rmse_percent"])
+                a = root[name].attrs
+                # Floors: no 4-mode basis beats the bound, no run in this basis beats its projection.
+                assert 0 <= a["rmse_lower_bound_percent"] <= a["rmse_projection_percent"] <= a["rmse_percent"]
+                assert a["rmse_global_percent"] > 0 and a["rmse_frames"] == 10
+            if name.split("/")[0] in ("full", "train", "kfold_truth"):   # full order: damage at the frames
+                d = root[name]["extra/damage_fields"]
+                assert d.shape == (10, root[name]["fields"].shape[1]) and d.attrs["units"] == "1"
+                assert 0 <= d[:].min() <= d[:].max() <= 1
         assert np.isfinite(root["rom/rho3680"].attrs["rmse_vs_own_basis_percent"])
         for rho in ("3680", "3910", "4200", "4670", "5050"):
             h, r = root[f"hrom/rho{rho}"], root[f"rom/rho{rho}"]
             assert h.attrs["n_sampled_bonds"] == h.attrs["n_bonds"] and h.attrs["k"] == r.attrs["k"]
             assert h.attrs["rmse_vs_rom_percent"] < 1e-8 and np.isfinite(h.attrs["rmse_percent"])
+            for key in ("rmse_percent", "rmse_lower_bound_percent", "rmse_projection_percent", "rmse_global_percent"):
+                assert h.attrs[key] == pytest.approx(r.attrs[key], rel=1e-7), key   # same basis, same run
             np.testing.assert_allclose(h["probe/displacement"][:], r["probe/displacement"][:], rtol=1e-9, atol=1e-20)
     assert "Hyper-reduced predictions" in (tmp_path / f"{cfg.name}.md").read_text()
     # --vtk: every case as a ParaView series, one file per stored frame

@@ -117,11 +117,9 @@ def run_reduced(ctx: Context, name: str, setup, basis: pod.Basis, full) -> "io.C
     attrs = {"kind": "reduced", "n_modes": basis.n_modes, "k": k, "omega_max_rad_s": step.omega_max,
              "dt_critical_s": step.dt_critical}
     if full is not None:
-        ff, fr = metrics.shared_frames(full, recording)
-        attrs["rmse_percent"], attrs["rmse_frames"] = metrics.rmse_percent(ff, fr), int(ff.shape[0])
-        # Eq. 24 floor of any basis of this size on this truth: separates the basis' and the
-        # reduced dynamics' share of the error.
-        attrs["rmse_lower_bound_percent"] = metrics.basis_rmse_floor(ff, basis, np.asarray(model.free))
+        # With the floors of any basis of this size and of this basis on this truth: they
+        # separate the basis' and the reduced dynamics' share of the error.
+        attrs.update(metrics.reduced_run_errors(full, recording, basis, np.asarray(model.free)))
         uz_full = full.probe_displacement[:, 2]
         uz_rom = recording.probe_displacement[:, 0, 2]
         attrs["peak_uz_ratio"] = float(np.abs(uz_rom).max() / np.abs(uz_full).max())
@@ -144,8 +142,8 @@ def _report(ctx: Context, setup, basis: pod.Basis, full, results) -> str:
     out = ctx.out_dir
     stem = cfg.name
     dt = setup.model.dt
-    rows = [[m, r.attrs.get("rmse_percent", float("nan")), r.attrs.get("rmse_lower_bound_percent"), PAPER_RMSE.get(m),
-             r.attrs["k"], r.attrs["dt_critical_s"] / dt, r.wall_time_s]
+    rows = [[m, r.attrs.get("rmse_percent", float("nan")), *(r.attrs.get(a) for a in metrics.REDUCED_ERRORS[1:]),
+             PAPER_RMSE.get(m), r.attrs["k"], r.attrs["dt_critical_s"] / dt, r.wall_time_s]
             for m, r in ((int(n.removeprefix("rom_m")), r) for n, r in results.items() if n.startswith("rom_m"))]
     figs = []
     if basis is not None:
@@ -165,22 +163,27 @@ def _report(ctx: Context, setup, basis: pod.Basis, full, results) -> str:
                                                title="Probe P (z) and total kinetic energy (paper Fig. 4)"))
     if rows:
         figs.append(plots.plot_table_bars([r[0] for r in rows], [r[1] for r in rows],
-                                          [r[3] if r[3] is not None else np.nan for r in rows],
+                                          [r[5] if r[5] is not None else np.nan for r in rows],
                                           out / f"{stem}_table2_rmse.png", ylabel="RMSE (%)", xlabel="modes"))
     pov = report.markdown_table(["mode", "POD value (ours, m^2)", "ours / ours[0]", "paper", "paper / paper[0]"],
                                 [[i + 1, basis.values[i], basis.values[i] / basis.values[0], PAPER_POV[i],
                                   PAPER_POV[i] / PAPER_POV[0]] for i in range(min(6, basis.values.size))]
                                 ) if basis is not None else "(no damped snapshot run in this invocation)"
-    extra = [[n, r.attrs.get("k"), r.attrs.get("peak_uz_ratio"), r.attrs.get("hf_power_ratio"),
-              r.wall_time_s, (full.wall_time_s / r.wall_time_s) if full is not None and r.wall_time_s else None]
+    extra = [[n, r.attrs.get("k"), *(r.attrs.get(a) for a in metrics.REDUCED_ERRORS), r.attrs.get("peak_uz_ratio"),
+              r.attrs.get("hf_power_ratio"), r.wall_time_s,
+              (full.wall_time_s / r.wall_time_s) if full is not None and r.wall_time_s else None]
              for n, r in results.items()]
-    table2 = report.markdown_table(["modes", "RMSE % (ours)", "lower bound % (best m-mode basis)", "RMSE % (paper)",
+    table2 = report.markdown_table(["modes", "RMSE % (ours)", "lower bound % (best m-mode basis)",
+                                    "projection % (this basis)", "global error %", "RMSE % (paper)",
                                     "k = dt_r/dt", "dt_crit/dt", "wall s"], rows)
-    table_x = report.markdown_table(["case", "k", "peak |u_z| ratio", "power > 10 kHz ratio", "wall s",
-                                     "speed-up vs full"], extra)
+    table_x = report.markdown_table(["case", "k", "RMSE %", "lower bound %", "projection %", "global %",
+                                     "peak |u_z| ratio", "power > 10 kHz ratio", "wall s", "speed-up vs full"], extra)
     sections = [("Table 2: RMSE vs number of modes (Eq. 24, fields every output.field_stride steps). The lower "
                  "bound is the Eq. 24 error of the best m-dimensional basis for the full undamped run itself "
-                 "(metrics.rmse_lower_bound_percent): no reduced run of that size can go below it", table2, []),
+                 "(metrics.rmse_lower_bound_percent): no reduced run of that size can go below it; the projection "
+                 "is the Eq. 24 error of the truth projected onto the basis used (metrics.projection_rmse_percent): "
+                 "no run in that basis can go below it; the global error is sqrt(sum_t |e_t|^2 / sum_t |u_t|^2)",
+                 table2, []),
                 ("POD values (first six; snapshot matrix of the damped run's first steps, m)", pov, []),
                 ("Reduced runs vs full undamped", table_x, []),
                 ("Figures", "Fig. 2 POD values, Fig. 3 first six modes, Fig. 4 probe P histories, Table 2 as bars.", figs)]

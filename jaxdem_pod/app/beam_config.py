@@ -3,7 +3,8 @@ beam's defaults (the sections' own), POD snapshots, reduced runs and optional hy
 from __future__ import annotations
 
 from .schema import ConfigError, Experiment, Variant, fmt
-from .sections import COMMON, HyperReductionConfig, RomConfig, SnapshotsConfig
+from .sections import (COMMON, SPHERE_DIAMETER, GroupConfig, HyperReductionConfig, LoadConfig, MaterialConfig,
+                       RomConfig, SnapshotsConfig, SpecimenConfig)
 
 
 def check_rom_modes(c) -> None:
@@ -21,6 +22,26 @@ EXPERIMENT = Experiment(
 # undamped with the basis from case (ii)'s first snapshots.steps steps, for each rom.modes.
 # Optional: add a [hyper_reduction] section (tolerance = 1e-4, modes = 10) to turn it on.
 # Every key is written out; docs/configs.md documents them.
-""")},
+"""),
+     "elastic": Variant("beam_vibration_elastic", """\
+# Application 1 in the paper's regime: the beam of beam_vibration.toml with no bond damage and a
+# smooth start, on a shorter, thicker beam; same cases, keys and results schema. What differs from
+# the paper's literal reconstruction (beam_vibration.toml), and why:
+# - material.eps_crack_onset = 1e-2 (no damage): the paper's Table 1 gives no damage onset; with
+#   1e-4 the undamped run damages heavily (mean bond damage 0.27) and spreads energy over many modes.
+# - load.ramp_periods = 1 (smooth start): the sudden start's broadband free vibration never decays
+#   in the undamped runs.
+# - a 0.2 m beam of radius 31.53 mm (packaged packing beam_200mm, 2044 spheres; fixed face
+#   y = -0.1 m, driven face y = +0.1 m): the 0.4 m beam is driven at 0.93 of its first bending
+#   frequency. Probe P: the sphere nearest the same point as in beam_vibration.toml (sphere 738).
+# Everything else as beam_vibration.toml (A 8e-5 m, f 2.5 kHz, dt 7.545e-7 s, 6000 steps, density
+# 4800 kg/m^3, damped (0.3) snapshots of the first 1000 steps).
+# Every key is written out; docs/configs.md documents them.
+""", {
+        "specimen": SpecimenConfig("beam_200mm"),
+        "material": MaterialConfig(eps_crack_onset=1e-2),
+        "supports": (GroupConfig("y", -0.1, SPHERE_DIAMETER),),
+        "load": LoadConfig(group=GroupConfig("y", 0.1, SPHERE_DIAMETER), ramp_periods=1.0),
+    })},
     checks=(check_rom_modes,),
 )

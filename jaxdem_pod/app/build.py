@@ -58,7 +58,8 @@ def loads_of(config: ExperimentConfig, specimen: sp.Specimen):
         builder.fix(members)
     driven = group_members(specimen, config.load.group)
     if config.load.kind == "sine":
-        builder.sine(driven, config.load.direction, config.load.amplitude, config.load.frequency)
+        builder.sine(driven, config.load.direction, config.load.amplitude, config.load.frequency,
+                     ramp_periods=config.load.ramp_periods)
     else:
         builder.constant_velocity(driven, config.load.velocity)
     fixed = np.unique(np.concatenate(fixed)) if fixed else np.zeros(0, int)

@@ -94,9 +94,10 @@ DOCS_INTRO = """\
 <!-- Generated from the schema (app/sections.py, app/*_config.py) by
      `python -m jaxdem_pod.app.schema --write`; edit those, not this file. -->
 
-An experiment is one TOML file. `experiments/` holds the paper's five setups with every key
-written out and commented; loading any of them gives exactly the defaults below, which are the
-setups of `shared/reference/experiments.md`.
+An experiment is one TOML file. `experiments/` holds the paper's five setups, and two variants in
+the paper's regime (`*_elastic`: no bond damage, smooth start; their headers say what differs and
+why), with every key written out and commented; loading any of them gives exactly the defaults
+below, which are the setups of `shared/reference/experiments.md`.
 
 {files}
 ```
@@ -118,15 +119,18 @@ In Python: `jaxdem_pod.app.config.load_config(path, overrides=[...])` returns a 
   numbers, ranges lists `[lo, hi]` with `lo <= hi`.
 - **Defaults.** Only `experiment` is required; every other key has the default of its
   experiment (the tables list them; where the shipped files differ, the exceptions are in
-  brackets by file stem). A `[[supports]]` list, a `load.group` table and `calibrate.true_values`
-  are replaced as a whole when given; inside a group, `axis` and `face` are required.
+  brackets by file stem). The uniaxial files differ by `uniaxial.mode`; the others by `name`: a
+  config whose `name` (default: the file's stem) is a shipped file's stem takes that file's
+  defaults, e.g. `name = "beam_vibration_elastic"`, else the experiment's first file's. A
+  `[[supports]]` list, a `load.group` table and `calibrate.true_values` are replaced as a whole
+  when given; inside a group, `axis` and `face` are required.
 - **Errors** raise `ConfigError` (a `ValueError`) with one line that names the full dotted key
   and what is allowed, e.g.
   `material.density: must be a number > 0 (got -4800)`,
   `time.dtt: unknown key in [time]; allowed: chunk, dt, steps`,
   `experiment: must be one of beam_vibration, plate_density_sweep, uniaxial, calibrate (got 'foo')`.
   The command line prints it as `jaxdem-pod: error: <message>` and exits with status 2.
-- **Paths.** `specimen.packing` is a packaged name (`beam`, `plate`: `jaxdem_pod/data/*.csv`)
+- **Paths.** `specimen.packing` is a packaged name (`beam`, `plate`, `beam_200mm`: `jaxdem_pod/data/*.csv`)
   or a CSV file (`x,y,z,r` columns) relative to the config file's directory.
 - **Resolved text.** `config.toml_text` is the complete configuration that ran (every key,
   defaults and overrides included), written back as TOML; results files store it, and

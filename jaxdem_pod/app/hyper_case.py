@@ -7,6 +7,8 @@ from __future__ import annotations
 import time
 from typing import Callable
 
+import numpy as np
+
 from ..dem import dynamics as dy
 from ..reduced import hyper, pod, rom
 from . import metrics
@@ -24,8 +26,9 @@ def run_hyper_reduced(ctx: Context, name: str, model: dy.Model, probe: int, reco
     the weights to hyper_reduction.tolerance. recorder(stride) gives the experiment's recorder
     with fields every `stride` integrator steps; fields land every `field_stride` base steps.
     `full`, `plain`: the full-order and plain reduced cases to compare with (attributes
-    rmse_percent, rmse_vs_rom_percent, per-step costs), when given. k: base steps per reduced step;
-    default the largest stable multiple (as the plain reduced runs choose it).
+    `metrics.reduced_run_errors` against `full`, rmse_vs_rom_percent, per-step costs), when
+    given. k: base steps per reduced step; default the largest stable multiple (as the plain
+    reduced runs choose it).
     """
     cfg = ctx.config
     rmap = rom.reduced_map(model, basis)
@@ -51,9 +54,10 @@ def run_hyper_reduced(ctx: Context, name: str, model: dy.Model, probe: int, reco
              "n_bonds": model.bonds.size, "n_sub_spheres": int(sub.spheres.size),
              "training_frames": int(g.shape[0]), "training_time_s": t1 - t0, "fit_time_s": t2 - t1,
              "step_cost_s": timings["wall_time_s"] / n_int}
-    for ref, key in ((full, "rmse_percent"), (plain, "rmse_vs_rom_percent")):
-        if ref is not None:
-            attrs[key] = metrics.rmse_on_shared_steps(ref, rec)[0]
+    if full is not None:
+        attrs.update(metrics.reduced_run_errors(full, rec, basis, np.asarray(model.free)))
+    if plain is not None:
+        attrs["rmse_vs_rom_percent"] = metrics.rmse_on_shared_steps(plain, rec)[0]
     if plain is not None:
         attrs["rom_step_cost_s"] = plain.wall_time_s / (n_steps // plain.attrs["k"])
     extra = {"sampled_slots": sampling.slots, "weights": sampling.weights}

@@ -83,6 +83,65 @@ def basis_rmse_floor(u_full, basis, free) -> float:
     return rmse_lower_bound_percent(u_full, free, [span])[span]
 
 
+def projection_rmse_percent(u_full, basis, free) -> float:
+    """Eq. 24 RMSE (percent) of the per-frame orthogonal projection of ``u_full`` onto ``basis``
+    (a ``reduced.pod.Basis``: modes [3N, m], reference displacement ``mean`` [3N], m): at each
+    frame the free DOFs become mean + P (u - mean) with P the orthogonal projector onto the span
+    of the modes' free rows, the prescribed DOFs stay exact. No run in that basis, whatever its
+    coefficients q(t), can have a smaller error at any frame, so this is a floor for them.
+
+    Args:
+        u_full: displacements of the reference run, m, [frames, D] or [frames, N, 3].
+        basis: the basis the reduced run used.
+        free: [D] or [N, 3] bool mask of the free DOFs.
+    """
+    full = _rows(u_full)
+    free = np.asarray(free, dtype=bool).reshape(-1)
+    modes = np.asarray(basis.modes, dtype=float)
+    if free.size != full.shape[1] or modes.shape[0] != full.shape[1]:
+        raise ValueError(f"DOFs differ: u_full {full.shape[1]}, free {free.size}, basis {modes.shape[0]}")
+    q, _ = np.linalg.qr(modes[free])
+    mean = np.asarray(basis.mean, dtype=float).reshape(-1)[free]
+    centred = full[:, free] - mean
+    projected = full.copy()
+    projected[:, free] = mean + (centred @ q) @ q.T
+    return rmse_percent(full, projected)
+
+
+def global_error_percent(u_full, u_rom) -> float:
+    """Relative error of a whole run, percent: 100 sqrt(sum_t |u_full(t) - u_rom(t)|^2 /
+    sum_t |u_full(t)|^2) over all frames (unlike Eq. 24, frames weigh by the truth's size, so
+    small early frames do not dominate).
+
+    Args:
+        u_full, u_rom: displacements, m, [frames, D] or [frames, N, 3] (same shape).
+    """
+    full, rom = _rows(u_full), _rows(u_rom)
+    if full.shape != rom.shape:
+        raise ValueError(f"shapes differ: {np.shape(u_full)} vs {np.shape(u_rom)}")
+    total = np.sum(full ** 2)
+    if total == 0:
+        raise ValueError("u_full is zero at every frame; the global error is undefined")
+    return float(100.0 * np.sqrt(np.sum((full - rom) ** 2) / total))
+
+
+REDUCED_ERRORS = ("rmse_percent", "rmse_lower_bound_percent", "rmse_projection_percent", "rmse_global_percent")
+
+
+def reduced_run_errors(reference, prediction, basis, free) -> dict[str, float | int]:
+    """The errors of a reduced run against its full-order truth, over the field frames both
+    stored (``reference``, ``prediction``: anything with ``field_steps`` and ``fields``), as the
+    case attributes of the results file: ``rmse_percent`` (Eq. 24), ``rmse_frames``,
+    ``rmse_lower_bound_percent`` (best basis of that size, :func:`basis_rmse_floor`),
+    ``rmse_projection_percent`` (the truth projected onto ``basis``, :func:`projection_rmse_percent`)
+    and ``rmse_global_percent`` (:func:`global_error_percent`); all in percent."""
+    ref, pred = shared_frames(reference, prediction)
+    return {"rmse_percent": rmse_percent(ref, pred), "rmse_frames": int(ref.shape[0]),
+            "rmse_lower_bound_percent": basis_rmse_floor(ref, basis, free),
+            "rmse_projection_percent": projection_rmse_percent(ref, basis, free),
+            "rmse_global_percent": global_error_percent(ref, pred)}
+
+
 def relative_l2(a, b) -> float:
     """|a - b| / |b| over all entries (b is the reference)."""
     a, b = np.asarray(a, dtype=float), np.asarray(b, dtype=float)

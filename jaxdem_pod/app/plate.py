@@ -14,8 +14,10 @@ Cases (<rho> is the density in kg/m^3, as an integer when integral, e.g. rho3600
 
 Every case stores fields on the snapshot schedule (every `stride` steps; output.field_stride is not
 used here), so the RMSE (paper Eq. 24, whole displacement vector) compares the same steps; the
-reduced step k dt divides `stride`. Case attr rmse_percent is against the full-order truth; rom
-cases also carry rmse_vs_own_basis_percent (own_basis as the reference).
+reduced step k dt divides `stride`. The reduced cases' error attrs (`metrics.reduced_run_errors`:
+rmse_percent, rmse_lower_bound_percent, rmse_projection_percent, rmse_global_percent) are against the
+full-order truth; rom cases also carry rmse_vs_own_basis_percent (own_basis as the reference).
+Full-order cases store the per-sphere damage at the field frames (extra/damage_fields).
 """
 from __future__ import annotations
 
@@ -72,21 +74,23 @@ class _Plate:
         self.devices = jax.devices() if len(jax.devices()) > 1 else None
         self.timings: dict[str, float] = {}
 
-    def recorder(self, stride: int) -> dy.Recorder:
-        return self.setup.recorder(field_stride=stride, energy=False, sphere_damage=False)
+    def recorder(self, stride: int, damage: bool = False) -> dy.Recorder:
+        """Probe, driven-face force and fields every `stride` steps; with `damage` also the
+        per-sphere damage at the field frames (the full-order cases' extra/damage_fields)."""
+        return self.setup.recorder(field_stride=stride, energy=False, sphere_damage=damage)
 
     def _time(self, key: str, seconds: float) -> None:
         self.timings[key] = self.timings.get(key, 0.0) + seconds
 
-    def batch(self, label: str, models, cmaps, k: int = 1):
+    def batch(self, label: str, models, cmaps, k: int = 1, damage: bool = False):
         """One vmapped batch over `models`; returns recordings and timings."""
-        return self.ctx.run_batch(label, models, cmaps, self.steps // k, self.recorder(self.stride // k), k=k,
-                                  candidates=self.setup.contacts.candidates, devices=self.devices)
+        return self.ctx.run_batch(label, models, cmaps, self.steps // k, self.recorder(self.stride // k, damage),
+                                  k=k, candidates=self.setup.contacts.candidates, devices=self.devices)
 
     def full_batch(self, label: str, densities, damping: float):
         models = sweep.material_batch(md.model_with_damping(self.model, damping), density=densities)
         t0 = _time.perf_counter()
-        recs, timings = self.batch(label, models, [dy.full_map(m) for m in models])
+        recs, timings = self.batch(label, models, [dy.full_map(m) for m in models], damage=True)
         self._time(label, _time.perf_counter() - t0)
         return recs, timings
 
@@ -123,8 +127,7 @@ class _Plate:
             a = {"kind": "reduced", "density": float(d), "n_modes": b.n_modes, "k": k, "omega_max_rad_s": s.omega_max,
                  "dt_critical_s": s.dt_critical, "damping": 0.0}
             if truth is not None:
-                a["rmse_percent"], a["rmse_frames"] = metrics.rmse_on_shared_steps(truth, rec)
-                a["rmse_lower_bound_percent"] = metrics.basis_rmse_floor(truth.fields, b, self.free)
+                a.update(metrics.reduced_run_errors(truth, rec, b, self.free))
             if float(d) in PAPER_RMSE and prefix == "rom":
                 a["paper_rmse_percent"] = PAPER_RMSE[float(d)]
             out.append(self.result(rec, timings, len(recs), a, basis=b, dt=k * float(self.model.dt)))
@@ -256,10 +259,11 @@ def _report(ctx: Context, p: _Plate, pooled, truth, preds, own, kfold, pred_d, t
                      None if o is None else o.attrs.get("rmse_percent"),
                      None if r is None else r.attrs.get("rmse_vs_own_basis_percent"),
                      None if r is None else r.attrs.get("k"),
-                     None if r is None else r.attrs.get("rmse_lower_bound_percent")])
+                     *(None if r is None else r.attrs.get(a) for a in metrics.REDUCED_ERRORS[1:])])
     table3 = report.markdown_table(["density (kg/m^3)", "RMSE % ROM vs full (ours)", "RMSE % (paper)",
                                     "RMSE % own basis vs full", "RMSE % ROM vs own basis", "k = dt_r/dt",
-                                    "lower bound % (best basis of that size for the truth)"], rows)
+                                    "lower bound % (best basis of that size for the truth)",
+                                    "projection % (truth onto the pooled basis)", "global error % ROM vs full"], rows)
     if any(r[1] is not None for r in rows):
         figs.append(plots.plot_table_bars([f"{r[0]:g}" for r in rows], [r[1] if r[1] is not None else np.nan for r in rows],
                                           [r[2] if r[2] is not None else np.nan for r in rows],
@@ -268,12 +272,14 @@ def _report(ctx: Context, p: _Plate, pooled, truth, preds, own, kfold, pred_d, t
               kfold[f"kfold/{rho_name(d)}"].attrs.get("rmse_percent"), kfold[f"kfold/{rho_name(d)}"].attrs.get("k")]
              for d in train_d if f"kfold/{rho_name(d)}" in kfold]
     ktable = report.markdown_table(["held-out density", "basis from", "RMSE % vs full (kfold_truth)", "k"], krows)
-    hrows = [[r.attrs.get("density"), r.attrs.get("rmse_percent"), r.attrs.get("rmse_vs_rom_percent"),
-              r.attrs.get("n_sampled_bonds"), r.attrs.get("n_bonds"), r.attrs.get("k"),
+    hrows = [[r.attrs.get("density"), *(r.attrs.get(a) for a in metrics.REDUCED_ERRORS),
+              r.attrs.get("rmse_vs_rom_percent"), r.attrs.get("n_sampled_bonds"), r.attrs.get("n_bonds"),
+              r.attrs.get("k"),
               r.attrs.get("rom_step_cost_s", np.nan) / r.attrs["step_cost_s"] if r.attrs.get("step_cost_s") else None]
              for r in (hrom or {}).values()]
-    htable = report.markdown_table(["density (kg/m^3)", "RMSE % vs full", "RMSE % vs rom", "sampled bonds", "bonds",
-                                    "k", "rom / hrom cost per step"], hrows) if hrows else None
+    htable = report.markdown_table(["density (kg/m^3)", "RMSE % vs full", "lower bound %", "projection %",
+                                    "global error %", "RMSE % vs rom", "sampled bonds", "bonds", "k",
+                                    "rom / hrom cost per step"], hrows) if hrows else None
     trows = [[key, v] for key, v in p.timings.items()]
     ttable = report.markdown_table(["part", "wall s (incl. compilation)"], trows)
     sections = [

@@ -3,8 +3,8 @@ with the plate's defaults, reduced runs, optional hyper-reduction and the sweep.
 from __future__ import annotations
 
 from .schema import ConfigError, Experiment, Variant, boolean, fmt, integer, key, positive_list, table
-from .sections import (COMMON, SPHERE_DIAMETER, GroupConfig, HyperReductionConfig, LoadConfig, ProbeConfig,
-                       RomConfig, SpecimenConfig, TimeConfig)
+from .sections import (COMMON, SPHERE_DIAMETER, GroupConfig, HyperReductionConfig, LoadConfig, MaterialConfig,
+                       ProbeConfig, RomConfig, SpecimenConfig, TimeConfig)
 
 
 @table("sweep", "Density sweep: training runs, forward predictions, k-fold validation.",
@@ -28,6 +28,23 @@ class SweepConfig:
                               f"least 2 densities (got {fmt(list(self.train_densities))})")
 
 
+def _plate_load(ramp_periods: float = 0.0) -> LoadConfig:
+    """The plate's driven patch: u_z = 1e-5 m sin(2 pi 1.5 kHz t) on the spheres within a sphere
+    diameter of y = 0.06 m with |x| <= 0.02 m."""
+    return LoadConfig(group=GroupConfig("y", 0.06, SPHERE_DIAMETER, x_range=(-0.02, 0.02)), kind="sine",
+                      direction=(0.0, 0.0, 1.0), amplitude=1e-5, frequency=1.5e3, ramp_periods=ramp_periods)
+
+
+_PLATE = {
+    "specimen": SpecimenConfig("plate"),
+    "supports": (GroupConfig("x", -0.1, SPHERE_DIAMETER), GroupConfig("x", 0.1, SPHERE_DIAMETER),
+                 GroupConfig("y", -0.06, SPHERE_DIAMETER)),
+    "load": _plate_load(),
+    "time": TimeConfig(dt=6.524e-7, steps=6000, chunk=200),
+    "probe": ProbeConfig((-0.0317, -0.0463, -0.0089)),
+    "rom": RomConfig(modes=(23,)),
+}
+
 EXPERIMENT = Experiment(
     "plate_density_sweep", "jaxdem_pod.app.plate",
     COMMON + (RomConfig, HyperReductionConfig, SweepConfig),
@@ -38,14 +55,15 @@ EXPERIMENT = Experiment(
 # material.density is overridden by the swept densities.
 # Optional: a [hyper_reduction] section (e.g. tolerance = 1e-2, modes = 23) adds hrom/<rho> cases.
 # Every key is written out; docs/configs.md documents them.
-""", {
-        "specimen": SpecimenConfig("plate"),
-        "supports": (GroupConfig("x", -0.1, SPHERE_DIAMETER), GroupConfig("x", 0.1, SPHERE_DIAMETER),
-                     GroupConfig("y", -0.06, SPHERE_DIAMETER)),
-        "load": LoadConfig(group=GroupConfig("y", 0.06, SPHERE_DIAMETER, x_range=(-0.02, 0.02)), kind="sine",
-                           direction=(0.0, 0.0, 1.0), amplitude=1e-5, frequency=1.5e3),
-        "time": TimeConfig(dt=6.524e-7, steps=6000, chunk=200),
-        "probe": ProbeConfig((-0.0317, -0.0463, -0.0089)),
-        "rom": RomConfig(modes=(23,)),
-    })},
+""", _PLATE),
+     "elastic": Variant("plate_density_sweep_elastic", """\
+# Application 2 in the paper's regime: the plate of plate_density_sweep.toml with no bond damage
+# and a smooth start; same cases, keys and results schema. What differs from the paper's literal
+# reconstruction (plate_density_sweep.toml), and why:
+# - material.eps_crack_onset = 1e-2 (no damage): the paper's Table 1 gives no damage onset.
+# - load.ramp_periods = 1 (smooth start): the sudden start's broadband free vibration never decays
+#   in the undamped runs.
+# Everything else as plate_density_sweep.toml.
+# Every key is written out; docs/configs.md documents them.
+""", {**_PLATE, "material": MaterialConfig(eps_crack_onset=1e-2), "load": _plate_load(ramp_periods=1.0)})},
 )

@@ -50,8 +50,9 @@ def _resolve_packing(s: "SpecimenConfig", base_dir: Path) -> "SpecimenConfig":
        notes="A packaged name wins over a file of the same name; the loaded config stores a CSV path as an "
              "absolute path.")
 class SpecimenConfig:
-    packing: str = key("beam", text("a packaged name (beam, plate) or a CSV file path"), "-",
-                       "packaged packing (beam, plate) or CSV path (x,y,z,r columns), relative to the config file")
+    packing: str = key("beam", text(f"a packaged name ({', '.join(PACKAGED_PACKINGS)}) or a CSV file path"), "-",
+                       f"packaged packing ({', '.join(PACKAGED_PACKINGS)}) or CSV path (x,y,z,r columns), relative "
+                       "to the config file")
 
     @property
     def path(self) -> Path:
@@ -101,17 +102,19 @@ SUPPORTS = ArrayOf(
 
 @table("load", "Driven group: group = {axis, face [m], within [m], optional x_range/y_range/z_range [m]}.\n"
                "kind = \"sine\" uses direction, amplitude, frequency; kind = \"velocity\" uses velocity.",
-       tag=Tag("kind", {"sine": ("direction", "amplitude", "frequency"), "velocity": ("velocity",)},
+       tag=Tag("kind", {"sine": ("direction", "amplitude", "frequency", "ramp_periods"), "velocity": ("velocity",)},
                {"velocity": {"velocity": (0.0, 0.06, 0.0)}}),
-       notes="`kind = \"sine\"` prescribes u(t) = amplitude sin(2 pi frequency t) direction (u(0) = 0, full "
-             "velocity at t = 0); `kind = \"velocity\"` prescribes u(t) = velocity t. The keys of the other kind "
-             "are rejected (`load.velocity: not allowed when load.kind = 'sine'`); switching `kind` gives the new "
+       notes="`kind = \"sine\"` prescribes u(t) = amplitude r(t) sin(2 pi frequency t) direction, u(0) = 0; with "
+             "`ramp_periods = 0` (the default) r = 1, a sudden start at full velocity; with n > 0 the sine's "
+             "amplitude rises with a raised-cosine envelope over its first n periods, r(t) = 0.5 (1 - cos(pi t / "
+             "(n T))) for t < n T = n / frequency, then 1 (a smooth start); `kind = \"velocity\"` prescribes "
+             "u(t) = velocity t. The keys of the other kind are rejected (`load.velocity: not allowed when load.kind = 'sine'`); switching `kind` gives the new "
              "kind's defaults (velocity: `[0.0, 0.06, 0.0]`). In the loaded `LoadConfig` the fields of the other "
              "kind are `None`.")
 class LoadConfig:
-    """A driven group. kind "sine": u(t) = amplitude * sin(2 pi frequency t) * direction
-    (direction is a unit vector); kind "velocity": u(t) = velocity * t. The fields of the other
-    kind are None."""
+    """A driven group. kind "sine": u(t) = amplitude * r(t) * sin(2 pi frequency t) * direction
+    (direction is a unit vector; r the raised-cosine ramp over the first ramp_periods periods, 1
+    when 0); kind "velocity": u(t) = velocity * t. The fields of the other kind are None."""
     group: GroupConfig = key(GroupConfig("y", 0.2, SPHERE_DIAMETER), GroupConfig, "-",
                              "driven spheres: a group table {axis, face, within, x_range, y_range, z_range}")
     kind: str = key("sine", choice(("sine", "velocity")), "-", "prescribed motion: sine or velocity")
@@ -119,6 +122,9 @@ class LoadConfig:
                                                        "sine: direction of the displacement (normalised)")
     amplitude: float | None = key(8e-5, number(0), "m", "sine: displacement amplitude A")
     frequency: float | None = key(2.5e3, number(0), "Hz", "sine: frequency f; u = A sin(2 pi f t) direction")
+    ramp_periods: float | None = key(0.0, number(0, lo_open=False), "periods",
+                                     "sine: the sine's amplitude rises with a raised-cosine envelope over its first "
+                                     "n periods (0: sudden start)")
     velocity: tuple[float, float, float] | None = key(None, vec3(), "m/s",
                                                       "velocity: constant velocity of the group; u = velocity t")
 

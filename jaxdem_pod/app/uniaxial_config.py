@@ -70,7 +70,7 @@ def uniaxial_load(sections: dict) -> LoadConfig:
     """The derived load of the uniaxial runs: the face y = +length/2 moves rigidly along y."""
     u = sections["uniaxial"]
     return LoadConfig(group=GroupConfig("y", u.length / 2, SPHERE_DIAMETER), kind="velocity", direction=None,
-                      amplitude=None, frequency=None, velocity=(0.0, u.end_velocity, 0.0))
+                      amplitude=None, frequency=None, ramp_periods=None, velocity=(0.0, u.end_velocity, 0.0))
 
 
 _HEADER = """\

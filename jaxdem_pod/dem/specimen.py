@@ -12,7 +12,10 @@ from pathlib import Path
 
 import numpy as np
 
-PACKAGED_PACKINGS = ("beam", "plate")
+# jaxdem_pod/data/<name>.csv: "beam" the YADE packing of the 0.4 m x 22.41 mm (radius) cylinder, 1987
+# spheres; "plate" the plate's, 1827 spheres; "beam_200mm" the 0.2 m x 31.53 mm cylinder,
+# random_dense_packing(Cylinder("y", (0, 0, 0), 0.03153, 0.2), 3.5e-3, seed=0), 2044 spheres; r = 3.5 mm.
+PACKAGED_PACKINGS = ("beam", "plate", "beam_200mm")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -52,7 +55,7 @@ class Specimen:
 
 
 def packaged_packing_path(name: str) -> Path:
-    """Path of a packing shipped with the package ("beam" or "plate")."""
+    """Path of a packing shipped with the package (one of PACKAGED_PACKINGS)."""
     if name not in PACKAGED_PACKINGS:
         raise ValueError(f"packing: unknown packaged packing {name!r}; allowed: {', '.join(PACKAGED_PACKINGS)}")
     return Path(str(importlib.resources.files("jaxdem_pod") / "data" / f"{name}.csv"))

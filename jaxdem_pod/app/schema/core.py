@@ -38,7 +38,8 @@ class Experiment:
 
     sections: :func:`~.fields.table` classes and :class:`~.fields.ArrayOf` declarations, in
         file order. variants: keyed by the value of ``selector`` = (section, key), which picks
-        the defaults of the whole config (a single variant keyed "" without one).
+        the defaults of the whole config; without a selector the config's ``name`` picks them
+        (the variant whose stem it is, else the first: a "named variant").
     derived: attribute -> (what it derives from, function of the {section: value} dict), for
         config attributes that are not TOML sections. checks: functions of the whole config
         that raise ConfigError. runner: the module with ``case_names(config)`` and ``run(ctx)``.
@@ -66,12 +67,13 @@ class Experiment:
         sec, key = self.selector
         return self.section(sec).by_name[key]
 
-    def variant_of(self, raw: dict, strict: bool = True) -> Variant:
-        """The variant that the selector key of ``raw`` names, else the first. ``strict``: a
-        selector value that is not a variant raises ConfigError (else the first is taken)."""
+    def variant_of(self, raw: dict, strict: bool = True, default_name: str | None = None) -> Variant:
+        """The variant that the selector key of ``raw`` names (without a selector: whose stem is
+        the config's name, ``raw["name"]`` or else ``default_name``), else the first. ``strict``:
+        a selector value that is not a variant raises ConfigError (else the first is taken)."""
         first = next(iter(self.variants.values()))
         if self.selector is None:
-            return first
+            return self.named_variant(raw.get("name", default_name))
         sec, key = self.selector
         try:
             tbl = table_of(sec, raw.get(sec, {}))
@@ -81,6 +83,10 @@ class Experiment:
             if strict:
                 raise
             return first
+
+    def named_variant(self, name: Any) -> Variant:
+        """The variant whose stem is ``name``, else the first."""
+        return next((v for v in self.variants.values() if v.stem == name), next(iter(self.variants.values())))
 
     def default_of(self, variant: Variant, section) -> Any:
         return variant.defaults.get(section.name, section.default())
@@ -142,11 +148,12 @@ class Schema:
 
     def default(self, experiment: str, *, name: str | None = None, **selector) -> ExperimentConfig:
         """The defaults of ``experiment``; an experiment with a selector (section, key) takes its
-        variant as the keyword ``<section>_<key>`` (e.g. ``uniaxial_mode="compression"``)."""
+        variant as the keyword ``<section>_<key>`` (e.g. ``uniaxial_mode="compression"``), one
+        without takes the variant that ``name`` names (e.g. ``name="beam_vibration_elastic"``)."""
         if experiment not in self.experiments:
             raise ConfigError(f"experiment: {self.experiment_check.desc} (got {fmt(experiment)})")
         exp = self.experiments[experiment]
-        variant = next(iter(exp.variants.values()))
+        variant = exp.named_variant(name) if exp.selector is None else next(iter(exp.variants.values()))
         if exp.selector is not None and f"{exp.selector[0]}_{exp.selector[1]}" in selector:
             value = selector.pop(f"{exp.selector[0]}_{exp.selector[1]}")
             variant = exp.variants[exp.selector_field().type.parse(".".join(exp.selector), value, {}, None)]
@@ -199,7 +206,7 @@ class Schema:
                 raise ConfigError(f"{k}: section not allowed for experiment '{exp.name}'{extra} "
                                   f"(it belongs to {', '.join(owners)}); allowed: " + ", ".join(sorted(allowed)))
             raise ConfigError(f"{k}: unknown key at top level; allowed: " + ", ".join(sorted(allowed)))
-        variant = exp.variant_of(raw)
+        variant = exp.variant_of(raw, default_name=default_name)
         if "name" in raw:
             name = NAME("name", raw["name"])
         elif default_name is not None:
