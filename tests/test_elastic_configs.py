@@ -10,7 +10,7 @@ import pytest
 
 from jaxdem_pod.app import beam, plate
 from jaxdem_pod.app.build import build_setup
-from jaxdem_pod.app.config import ConfigError, load_config
+from jaxdem_pod.app.config import ConfigError, default_config, load_config, parse_config
 from jaxdem_pod.dem import dynamics as dy
 from jaxdem_pod.dem import specimen as sp
 
@@ -84,3 +84,16 @@ def test_ramped_config_drives_the_face_with_the_raised_cosine_envelope():
     assert uz[i] == pytest.approx(0.5 * (1 - np.cos(np.pi * t[i] / period)) * amp * np.sin(2 * np.pi * f * t[i]),
                                   rel=1e-9)
     assert 0.14 < uz[i] / (amp * np.sin(2 * np.pi * f * t[i])) < 0.15
+
+
+def test_the_name_picks_the_variant_of_keys_left_out(tmp_path):
+    short = parse_config('experiment = "beam_vibration"\nname = "beam_vibration_elastic"\n')
+    assert short == default_config("beam_vibration", name="beam_vibration_elastic")
+    assert (short.specimen.packing, short.load.ramp_periods, short.supports[0].face) == ("beam_200mm", 1.0, -0.1)
+    # The file's stem is the default name, so it picks the variant as well.
+    path = tmp_path / "plate_density_sweep_elastic.toml"
+    path.write_text('experiment = "plate_density_sweep"\n')
+    assert load_config(path).material.eps_crack_onset == 1e-2
+    # Any other name: the experiment's first (the paper's literal) defaults.
+    other = parse_config('experiment = "beam_vibration"\nname = "run2"\n')
+    assert (other.specimen.packing, other.load.ramp_periods, other.material.eps_crack_onset) == ("beam", 0.0, 1e-4)

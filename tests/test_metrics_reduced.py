@@ -25,9 +25,10 @@ def test_projection_of_two_frames_onto_one_mode():
 
 
 def test_projection_of_an_affine_basis_keeps_its_reference():
-    # u_ref = (0, 1, 0): (3, 4, 0) - u_ref = (3, 3, 0) -> (3, 0, 0) + u_ref = (3, 1, 0): ratio 3/5.
+    # u_ref = (1, 1, 0): (3, 4, 0) - u_ref = (2, 3, 0) -> (2, 0, 0) + u_ref = (3, 1, 0): ratio 3/5
+    # (projecting u itself and adding u_ref would give (4, 1, 0), ratio sqrt(10)/5).
     u = np.array([[3.0, 4.0, 0.0]])
-    got = metrics.projection_rmse_percent(u, _basis([1.0, 0.0, 0.0], mean=[0.0, 1.0, 0.0]), FREE)
+    got = metrics.projection_rmse_percent(u, _basis([1.0, 0.0, 0.0], mean=[1.0, 1.0, 0.0]), FREE)
     assert got == pytest.approx(60.0, rel=1e-12)
 
 
