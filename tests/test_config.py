@@ -85,7 +85,8 @@ def test_dataclass_defaults_are_the_beam():
     assert beam.load == C.LoadConfig()
     assert beam.rom == C.RomConfig()
     assert beam.snapshots == C.SnapshotsConfig()
-    assert beam.hyper_reduction is None
+    # Hyper-reduction is on by default (issue 17): the hrom case runs beside the plain reduced ones.
+    assert beam.hyper_reduction == C.HyperReductionConfig(tolerance=1e-4, modes=10)
     assert beam.sweep is None and beam.uniaxial is None and beam.calibrate is None
 
 

@@ -87,7 +87,8 @@ def test_ramped_config_drives_the_face_with_the_raised_cosine_envelope():
 
 
 def test_the_name_picks_the_variant_of_keys_left_out(tmp_path):
-    short = parse_config('experiment = "beam_vibration"\nname = "beam_vibration_elastic"\n')
+    # An optional section (hyper_reduction) is on only where the file has it, even empty.
+    short = parse_config('experiment = "beam_vibration"\nname = "beam_vibration_elastic"\n[hyper_reduction]\n')
     assert short == default_config("beam_vibration", name="beam_vibration_elastic")
     assert (short.specimen.packing, short.load.ramp_periods, short.supports[0].face) == ("beam_200mm", 1.0, -0.1)
     # The file's stem is the default name, so it picks the variant as well.

@@ -45,6 +45,8 @@ def test_beam_smoke_run_schema_and_info(tmp_path, capsys):
         # The best 5-mode basis <= this basis' projection <= the run itself (Eq. 24, %).
         assert 0 <= a["rmse_lower_bound_percent"] <= a["rmse_projection_percent"] <= a["rmse_percent"]
         assert a["rmse_global_percent"] > 0 and a["rmse_frames"] == 5
+        # Offline: the snapshot run, its SVD and the stable step (JVP linearisation, compiled on first use).
+        assert a["offline_time_s"] > 0
         assert rom["modes"].shape == (3 * n_spheres, 5) and rom["pod_values"].shape[0] >= 5
         k = rom.attrs["k"]
         assert rom["dt"][()] == k * 7.545e-7 and rom["time"].shape == (50 // k,)

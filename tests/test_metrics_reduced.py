@@ -83,3 +83,12 @@ def test_reduced_run_errors_use_the_shared_frames_only():
     # One mode on two free DOFs: the best line through the unit frames (0.6, 0.8), (1, 1)/sqrt(2).
     s = np.linalg.svd(np.array([[0.6, 0.8], [1.0, 1.0]]) / np.array([[1.0], [np.sqrt(6)]]), compute_uv=False)
     assert got["rmse_lower_bound_percent"] == pytest.approx(100 * np.sqrt(s[1] ** 2 / 2), rel=1e-12)
+
+
+def test_speed_ups_count_compilation_and_offline_work():
+    """Online: full wall / case wall; end to end: full (wall + compile) / case (wall + compile + offline)."""
+    full = SimpleNamespace(wall_time_s=100.0, compile_time_s=20.0, attrs={})
+    case = SimpleNamespace(wall_time_s=4.0, compile_time_s=2.0, attrs={"offline_time_s": 14.0})
+    assert metrics.speed_ups(full, case) == (25.0, 6.0)
+    assert metrics.speed_ups(None, case) == (None, None)
+    assert metrics.speed_ups(full, SimpleNamespace(wall_time_s=2.0, compile_time_s=0.0, attrs={})) == (50.0, 60.0)

@@ -7,6 +7,7 @@ in the basis of case (ii)'s first snapshots.steps displacement fields), hrom_m<m
 from __future__ import annotations
 
 import dataclasses
+import time
 
 import numpy as np
 
@@ -37,6 +38,12 @@ class Snapshots:
     recording: dy.Recording
     state: dy.State
     timings: dict
+    pod_time_s: float
+
+    @property
+    def offline_time_s(self) -> float:
+        """What every reduced case needs before its run: the snapshot run (wall) and its SVD, s."""
+        return self.timings["wall_time_s"] + self.pod_time_s
 
 
 def run(ctx: Context) -> str:
@@ -54,7 +61,7 @@ def run(ctx: Context) -> str:
     for m in cfg.rom.modes if basis is not None else ():
         if m <= basis.n_modes:
             name = f"rom_m{m}"
-            res = ctx.case(name, lambda: run_reduced(ctx, name, setup, basis.truncate(m), full))
+            res = ctx.case(name, lambda: run_reduced(ctx, name, setup, basis.truncate(m), full, snaps.offline_time_s))
             if res is not None:
                 results[name] = res
     hr = cfg.hyper_reduction
@@ -63,7 +70,7 @@ def run(ctx: Context) -> str:
         res = ctx.case(name, lambda: hyper_case.run_hyper_reduced(
             ctx, name, setup.model, setup.probe, lambda s: setup.recorder(field_stride=s), basis.truncate(hr.modes),
             full, results.get(f"rom_m{hr.modes}"), n_steps=cfg.time.steps, field_stride=cfg.output.field_stride,
-            training_steps=min(cfg.snapshots.steps, cfg.time.steps)))
+            training_steps=min(cfg.snapshots.steps, cfg.time.steps), offline_s=snaps.offline_time_s))
         if res is not None:
             results[name] = res
     return _report(ctx, setup, basis, full, results)
@@ -78,8 +85,9 @@ def snapshot_run(ctx: Context, setup) -> Snapshots:
     state, recording, timings = ctx.simulate("full_damped", model, cmap, dy.initial_state(model, cmap), n_snap,
                                              setup.recorder(field_stride=cfg.snapshots.stride),
                                              label="full_damped (snapshots)")
+    t0 = time.perf_counter()
     basis = pod.pod_basis(recording.fields, np.asarray(model.free), mean_removal=cfg.rom.mean_removal)
-    return Snapshots(basis, recording, state, timings)
+    return Snapshots(basis, recording, state, timings, time.perf_counter() - t0)
 
 
 def damped_case(ctx: Context, setup, snaps: Snapshots):
@@ -105,17 +113,21 @@ def undamped_case(ctx: Context, setup):
     return case_result(rec, timings, attrs={"damping": ctx.config.damping.run, "kind": "full"})
 
 
-def run_reduced(ctx: Context, name: str, setup, basis: pod.Basis, full) -> "io.CaseResult":  # noqa: F821
-    """Undamped reduced run; dt = k dt_full with k from the reduced stable step (Phi^T K Phi)."""
+def run_reduced(ctx: Context, name: str, setup, basis: pod.Basis, full, offline_s: float = 0.0
+                ) -> "io.CaseResult":  # noqa: F821
+    """Undamped reduced run; dt = k dt_full with k from the reduced stable step (Phi^T K Phi).
+    offline_s: the snapshot run and SVD it needed (s); offline_time_s adds the stable step."""
     cfg = ctx.config
     model = setup.model
+    t0 = time.perf_counter()
     rmap = rom.reduced_map(model, basis)
     step = reduced_step(cfg, model, rmap, divides=cfg.output.field_stride)
     k = step.k
+    t_step = time.perf_counter() - t0
     rec = setup.recorder(field_stride=cfg.output.field_stride // k)
     _, recording, timings = ctx.simulate(name, model, rmap, dy.initial_state(model, rmap), cfg.time.steps // k, rec, k=k)
     attrs = {"kind": "reduced", "n_modes": basis.n_modes, "k": k, "omega_max_rad_s": step.omega_max,
-             "dt_critical_s": step.dt_critical}
+             "dt_critical_s": step.dt_critical, "offline_time_s": offline_s + t_step}
     if full is not None:
         # With the floors of any basis of this size and of this basis on this truth: they
         # separate the basis' and the reduced dynamics' share of the error.
@@ -170,14 +182,14 @@ def _report(ctx: Context, setup, basis: pod.Basis, full, results) -> str:
                                   PAPER_POV[i] / PAPER_POV[0]] for i in range(min(6, basis.values.size))]
                                 ) if basis is not None else "(no damped snapshot run in this invocation)"
     extra = [[n, r.attrs.get("k"), *(r.attrs.get(a) for a in metrics.REDUCED_ERRORS), r.attrs.get("peak_uz_ratio"),
-              r.attrs.get("hf_power_ratio"), r.wall_time_s,
-              (full.wall_time_s / r.wall_time_s) if full is not None and r.wall_time_s else None]
+              r.attrs.get("hf_power_ratio"), r.wall_time_s, r.attrs.get("offline_time_s"), *metrics.speed_ups(full, r)]
              for n, r in results.items()]
     table2 = report.markdown_table(["modes", "RMSE % (ours)", "lower bound % (best m-mode basis)",
                                     "projection % (this basis)", "global error %", "RMSE % (paper)",
                                     "k = dt_r/dt", "dt_crit/dt", "wall s"], rows)
     table_x = report.markdown_table(["case", "k", "RMSE %", "lower bound %", "projection %", "global %",
-                                     "peak |u_z| ratio", "power > 10 kHz ratio", "wall s", "speed-up vs full"], extra)
+                                     "peak |u_z| ratio", "power > 10 kHz ratio", "wall s", "offline s",
+                                     "speed-up vs full (online)", "speed-up vs full (end to end)"], extra)
     sections = [("Table 2: RMSE vs number of modes (Eq. 24, fields every output.field_stride steps). The lower "
                  "bound is the Eq. 24 error of the best m-dimensional basis for the full undamped run itself "
                  "(metrics.rmse_lower_bound_percent): no reduced run of that size can go below it; the projection "

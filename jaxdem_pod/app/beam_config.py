@@ -20,9 +20,10 @@ EXPERIMENT = Experiment(
 # Application 1: cantilevered beam, high-frequency suppression (experiments.md).
 # Cases: (i) full order undamped, (ii) full order damped (damping.snapshot), (iii) reduced order
 # undamped with the basis from case (ii)'s first snapshots.steps steps, for each rom.modes.
-# Optional: add a [hyper_reduction] section (tolerance = 1e-4, modes = 10) to turn it on.
+# (iv) hrom_m<hyper_reduction.modes>: the hyper-reduced (ECSW) run beside them; remove the
+# [hyper_reduction] section to turn it off.
 # Every key is written out; docs/configs.md documents them.
-"""),
+""", {"hyper_reduction": HyperReductionConfig(tolerance=1e-4, modes=10)}),
      "elastic": Variant("beam_vibration_elastic", """\
 # Application 1 in the paper's regime: the beam of beam_vibration.toml with no bond damage and a
 # smooth start, on a shorter, thicker beam; same cases, keys and results schema. What differs from
@@ -42,6 +43,7 @@ EXPERIMENT = Experiment(
         "material": MaterialConfig(eps_crack_onset=1e-2),
         "supports": (GroupConfig("y", -0.1, SPHERE_DIAMETER),),
         "load": LoadConfig(group=GroupConfig("y", 0.1, SPHERE_DIAMETER), ramp_periods=1.0),
+        "hyper_reduction": HyperReductionConfig(tolerance=1e-4, modes=10),
     })},
     checks=(check_rom_modes,),
 )

@@ -18,7 +18,7 @@ from .experiments import Context, case_result
 
 def run_hyper_reduced(ctx: Context, name: str, model: dy.Model, probe: int, recorder: Callable[[int], dy.Recorder],
                       basis: pod.Basis, full=None, plain=None, *, n_steps: int, field_stride: int,
-                      training_steps: int, k: int | None = None) -> "io.CaseResult":  # noqa: F821
+                      training_steps: int, k: int | None = None, offline_s: float = 0.0) -> "io.CaseResult":  # noqa: F821
     """Undamped hyper-reduced run of `model` in `basis`: the plain reduced model with the force
     replaced by a weighted sum over sampled bonds (reduced.hyper), integrated by the same scan.
 
@@ -28,9 +28,12 @@ def run_hyper_reduced(ctx: Context, name: str, model: dy.Model, probe: int, reco
     `full`, `plain`: the full-order and plain reduced cases to compare with (attributes
     `metrics.reduced_run_errors` against `full`, rmse_vs_rom_percent, per-step costs), when
     given. k: base steps per reduced step; default the largest stable multiple (as the plain
-    reduced runs choose it).
+    reduced runs choose it). offline_s: what the case needed before this call (its share of
+    snapshot runs and SVD), s; the stored offline_time_s adds the stable step, the training
+    replay and the fit.
     """
     cfg = ctx.config
+    t_step = time.perf_counter()
     rmap = rom.reduced_map(model, basis)
     step = reduced_step(cfg, model, rmap, divides=field_stride)
     dt_crit = step.dt_critical
@@ -53,7 +56,7 @@ def run_hyper_reduced(ctx: Context, name: str, model: dy.Model, probe: int, reco
              "n_sampled_bonds": sub.n_bonds, "n_sampled_contacts": sub.n_contacts,
              "n_bonds": model.bonds.size, "n_sub_spheres": int(sub.spheres.size),
              "training_frames": int(g.shape[0]), "training_time_s": t1 - t0, "fit_time_s": t2 - t1,
-             "step_cost_s": timings["wall_time_s"] / n_int}
+             "step_cost_s": timings["wall_time_s"] / n_int, "offline_time_s": offline_s + t2 - t_step}
     if full is not None:
         attrs.update(metrics.reduced_run_errors(full, rec, basis, np.asarray(model.free)))
     if plain is not None:

@@ -142,6 +142,17 @@ def reduced_run_errors(reference, prediction, basis, free) -> dict[str, float | 
             "rmse_global_percent": global_error_percent(ref, pred)}
 
 
+def speed_ups(full, case) -> tuple[float | None, float | None]:
+    """(online, end to end) speed-up of a reduced case over a full-order case, from their own
+    timings: full wall / case wall, and full (wall + compile) / case (wall + compile +
+    offline_time_s), offline being what the case alone needed before its run (snapshot run, SVD,
+    stable step, training; see docs/results-schema.md). None where a time is missing or zero."""
+    if full is None or case is None or not case.wall_time_s:
+        return None, None
+    cost = case.wall_time_s + (case.compile_time_s or 0.0) + case.attrs.get("offline_time_s", 0.0)
+    return full.wall_time_s / case.wall_time_s, (full.wall_time_s + (full.compile_time_s or 0.0)) / cost
+
+
 def relative_l2(a, b) -> float:
     """|a - b| / |b| over all entries (b is the reference)."""
     a, b = np.asarray(a, dtype=float), np.asarray(b, dtype=float)

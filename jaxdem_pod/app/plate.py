@@ -101,7 +101,8 @@ class _Plate:
                 for d, rec in zip(densities, recs)]
 
     def basis(self, label: str, fields_list) -> pod.Basis:
-        """Pooled POD basis of the first n_snap fields of each run (paper Eq. 26), sweep.modes modes."""
+        """Pooled POD basis of the first n_snap fields of each run (paper Eq. 26), sweep.modes modes
+        (its SVD time, s, is added to timings[label])."""
         t0 = _time.perf_counter()
         fields = np.concatenate([f[: self.n_snap] for f in fields_list])
         b = pod.pod_basis(fields, self.free, n_modes=min(self.cfg.sweep.modes, fields.shape[0]),
@@ -109,23 +110,26 @@ class _Plate:
         self._time(label, _time.perf_counter() - t0)
         return b
 
-    def reduced_cases(self, prefix: str, densities, bases, truths) -> list:
+    def reduced_cases(self, prefix: str, densities, bases, truths, offline_s: float = 0.0) -> list:
         """Undamped reduced runs, member i at densities[i] in bases[i], compared with truths[i] (or
         None); one k (the smallest of the members' stable multiples, a divisor of the stride) for
-        the whole batch."""
+        the whole batch. offline_s: what the batch needed before (its SVDs, its own snapshot runs),
+        s; each member's offline_time_s is its even share of that and of the stable steps."""
         t0 = _time.perf_counter()
         models = sweep.material_batch(self.model, density=densities)
         rmaps = [rom.reduced_map(m, b) for m, b in zip(models, bases)]
         steps = [reduced_step(self.cfg, m, r, divides=self.stride) for m, r in zip(models, rmaps)]
         k = min(s.k for s in steps)
-        self._time(f"{prefix} (stable step)", _time.perf_counter() - t0)
+        t_step = _time.perf_counter() - t0
+        self._time(f"{prefix} (stable step)", t_step)
         t0 = _time.perf_counter()
         recs, timings = self.batch(prefix, models, rmaps, k=k)
         self._time(prefix, _time.perf_counter() - t0)
         out = []
         for d, b, s, rec, truth in zip(densities, bases, steps, recs, truths):
             a = {"kind": "reduced", "density": float(d), "n_modes": b.n_modes, "k": k, "omega_max_rad_s": s.omega_max,
-                 "dt_critical_s": s.dt_critical, "damping": 0.0}
+                 "dt_critical_s": s.dt_critical, "damping": 0.0,
+                 "offline_time_s": (offline_s + t_step) / len(densities)}
             if truth is not None:
                 a.update(metrics.reduced_run_errors(truth, rec, b, self.free))
             if float(d) in PAPER_RMSE and prefix == "rom":
@@ -162,13 +166,16 @@ def run(ctx: Context) -> str:
 
     def own_basis():
         """The paper's POD benchmark: each unseen density in the basis of its own damped run."""
-        recs, _ = p.full_batch("own_basis damped", pred_d, cfg.damping.snapshot)
-        return p.reduced_cases("own_basis", pred_d, [p.basis("svd (own basis)", [r.fields]) for r in recs], truths)
+        recs, timings = p.full_batch("own_basis damped", pred_d, cfg.damping.snapshot)
+        bases = [p.basis("svd (own basis)", [r.fields]) for r in recs]
+        return p.reduced_cases("own_basis", pred_d, bases, truths,
+                               offline_s=timings["wall_time_s"] + p.timings["svd (own basis)"])
     own = ctx.cases(names("own_basis", pred_d), own_basis, needed=want("rom"))
 
     def predictions():
         """Forward predictions at the unseen densities in the pooled basis."""
-        out = p.reduced_cases("rom", pred_d, [pooled] * len(pred_d), truths)
+        # Offline: the pooled SVD; the shared damped training runs are cases of their own.
+        out = p.reduced_cases("rom", pred_d, [pooled] * len(pred_d), truths, offline_s=p.timings["svd (pooled)"])
         for d, res in zip(pred_d, out):
             o = own.get(f"own_basis/{rho_name(d)}")
             if o is not None:
@@ -191,7 +198,8 @@ def run(ctx: Context) -> str:
                 res = hyper_case.run_hyper_reduced(
                     ctx, n, model, p.setup.probe, p.recorder, basis, truth.get(f"full/{rho_name(d)}"), rom_case,
                     n_steps=p.steps, field_stride=p.stride, training_steps=p.steps,
-                    k=None if rom_case is None else rom_case.attrs["k"])
+                    k=None if rom_case is None else rom_case.attrs["k"],
+                    offline_s=p.timings.get("svd (pooled)", 0.0) / len(pred_d))
                 res.attrs["density"] = float(d)
                 p._time("hrom", _time.perf_counter() - t0)
                 return res
@@ -209,7 +217,8 @@ def run(ctx: Context) -> str:
         def validation():
             """Leave each training density out: predict it in the pooled basis of the others."""
             bases = [p.basis("svd (k-fold)", [train_fields[d] for d in f.train_values]) for f in folds]
-            out = p.reduced_cases("kfold", held, bases, [ktruth.get(f"kfold_truth/{rho_name(d)}") for d in held])
+            out = p.reduced_cases("kfold", held, bases, [ktruth.get(f"kfold_truth/{rho_name(d)}") for d in held],
+                                  offline_s=p.timings["svd (k-fold)"])
             for f, res in zip(folds, out):
                 res.attrs["train_densities"] = ", ".join(f"{v:g}" for v in f.train_values)
             return out
@@ -259,11 +268,13 @@ def _report(ctx: Context, p: _Plate, pooled, truth, preds, own, kfold, pred_d, t
                      None if o is None else o.attrs.get("rmse_percent"),
                      None if r is None else r.attrs.get("rmse_vs_own_basis_percent"),
                      None if r is None else r.attrs.get("k"),
-                     *(None if r is None else r.attrs.get(a) for a in metrics.REDUCED_ERRORS[1:])])
+                     *(None if r is None else r.attrs.get(a) for a in metrics.REDUCED_ERRORS[1:]),
+                     *metrics.speed_ups(truth.get(f"full/{rho_name(d)}"), r)])
     table3 = report.markdown_table(["density (kg/m^3)", "RMSE % ROM vs full (ours)", "RMSE % (paper)",
                                     "RMSE % own basis vs full", "RMSE % ROM vs own basis", "k = dt_r/dt",
                                     "lower bound % (best basis of that size for the truth)",
-                                    "projection % (truth onto the pooled basis)", "global error % ROM vs full"], rows)
+                                    "projection % (truth onto the pooled basis)", "global error % ROM vs full",
+                                    "speed-up vs full (online)", "speed-up vs full (end to end)"], rows)
     if any(r[1] is not None for r in rows):
         figs.append(plots.plot_table_bars([f"{r[0]:g}" for r in rows], [r[1] if r[1] is not None else np.nan for r in rows],
                                           [r[2] if r[2] is not None else np.nan for r in rows],
@@ -275,11 +286,13 @@ def _report(ctx: Context, p: _Plate, pooled, truth, preds, own, kfold, pred_d, t
     hrows = [[r.attrs.get("density"), *(r.attrs.get(a) for a in metrics.REDUCED_ERRORS),
               r.attrs.get("rmse_vs_rom_percent"), r.attrs.get("n_sampled_bonds"), r.attrs.get("n_bonds"),
               r.attrs.get("k"),
-              r.attrs.get("rom_step_cost_s", np.nan) / r.attrs["step_cost_s"] if r.attrs.get("step_cost_s") else None]
+              r.attrs.get("rom_step_cost_s", np.nan) / r.attrs["step_cost_s"] if r.attrs.get("step_cost_s") else None,
+              r.attrs.get("offline_time_s"), *metrics.speed_ups(truth.get(f"full/{rho_name(r.attrs['density'])}"), r)]
              for r in (hrom or {}).values()]
     htable = report.markdown_table(["density (kg/m^3)", "RMSE % vs full", "lower bound %", "projection %",
                                     "global error %", "RMSE % vs rom", "sampled bonds", "bonds", "k",
-                                    "rom / hrom cost per step"], hrows) if hrows else None
+                                    "rom / hrom cost per step", "offline s", "speed-up vs full (online)",
+                                    "speed-up vs full (end to end)"], hrows) if hrows else None
     trows = [[key, v] for key, v in p.timings.items()]
     ttable = report.markdown_table(["part", "wall s (incl. compilation)"], trows)
     sections = [

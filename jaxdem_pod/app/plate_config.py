@@ -43,6 +43,7 @@ _PLATE = {
     "time": TimeConfig(dt=6.524e-7, steps=6000, chunk=200),
     "probe": ProbeConfig((-0.0317, -0.0463, -0.0089)),
     "rom": RomConfig(modes=(23,)),
+    "hyper_reduction": HyperReductionConfig(tolerance=1e-2, modes=23),
 }
 
 EXPERIMENT = Experiment(
@@ -53,7 +54,8 @@ EXPERIMENT = Experiment(
 # Damped training runs at sweep.train_densities, a global basis of sweep.modes modes, undamped
 # reduced predictions at sweep.predict_densities, and leave-one-out k-fold validation.
 # material.density is overridden by the swept densities.
-# Optional: a [hyper_reduction] section (e.g. tolerance = 1e-2, modes = 23) adds hrom/<rho> cases.
+# The [hyper_reduction] section adds hrom/<rho> cases (hyper-reduced predictions); remove it to
+# turn them off.
 # Every key is written out; docs/configs.md documents them.
 """, _PLATE),
      "elastic": Variant("plate_density_sweep_elastic", """\
