@@ -1,0 +1,78 @@
+"""The a-posteriori error estimate of reduced runs (reduced/estimate.py), on the conftest block.
+
+Beam-like vibration in small (as tests/test_reduced_accuracy.py): face y = -0.05 fixed, face
+y = +0.05 driven along z with 2e-5 sin(2 pi 2500 t); POD basis from the first 1000 steps of the
+damped (0.3) run; undamped reduced runs of 2000 steps, fields every 10 steps.
+"""
+import numpy as np
+import pytest
+
+import jaxdem_pod  # noqa: F401  (float64)
+from jaxdem_pod.app import metrics
+from jaxdem_pod.dem import dynamics as dy, loads as ld, model as md, specimen as sp
+from jaxdem_pod.reduced import estimate as est, pod, rom
+
+from conftest import BEAM_DT
+
+STEPS = 2000
+STRIDE = 10
+
+
+@pytest.fixture(scope="module")
+def case(block, material):
+    fixed = sp.spheres_near_plane(block, "y", -0.05, 7e-3)
+    driven = sp.spheres_near_plane(block, "y", 0.05, 7e-3)
+    probe = sp.nearest_sphere(block, (0.0, 0.0, 0.0))
+    loads = ld.LoadBuilder(block.n_spheres).fix(fixed).sine(driven, (0, 0, 1), 2e-5, 2.5e3).build()
+    undamped, _ = md.build_model(block, material, loads, BEAM_DT, damping=0.0)
+    damped, _ = md.build_model(block, material, loads, BEAM_DT, damping=0.3)
+    cmap = dy.full_map(undamped)
+    every = dy.make_recorder(block.n_spheres, [probe], [driven], field_stride=1, energy=False)
+    _, snaps, _ = dy.simulate(damped, cmap, dy.initial_state(damped, cmap), 1000, every, chunk=500)
+    basis = pod.pod_basis(snaps.fields, np.asarray(undamped.free), n_modes=10)
+
+    def reduced(phi, k, n_steps=STEPS):
+        rmap = rom.reduced_map(undamped, phi)
+        rec = dy.make_recorder(block.n_spheres, [probe], [driven], field_stride=STRIDE // k, energy=False)
+        _, red, _ = dy.simulate(undamped, rmap, dy.initial_state(undamped, rmap), n_steps // k, rec, k=k, chunk=500)
+        return rmap, red
+
+    return dict(model=undamped, cmap=cmap, probe=probe, driven=driven, basis=basis, reduced=reduced,
+                jacobi=est.block_jacobi(undamped))
+
+
+def test_full_rank_basis_has_no_error(case):
+    """A basis spanning every free DOF makes the reduced run the full run: the estimate vanishes."""
+    model = case["model"]
+    free = np.asarray(model.free)
+    phi = np.eye(free.size)[:, free]
+    rmap, red = case["reduced"](phi, 1, n_steps=300)
+    per_frame, percent = est.error_estimate(model, rmap, red, jacobi_inv=case["jacobi"])
+    assert per_frame.shape == (red.fields.shape[0],)
+    assert percent < 1e-6 and np.all(per_frame < 1e-6)
+
+
+def test_estimate_grows_when_modes_are_removed(case):
+    model, basis = case["model"], case["basis"]
+    values = {}
+    for m in (3, 10):
+        rmap, red = case["reduced"](basis.truncate(m).modes, 1)
+        values[m] = est.error_estimate(model, rmap, red, jacobi_inv=case["jacobi"])[1]
+    assert values[3] > 1.5 * values[10] > 0
+
+
+def test_estimate_within_factor_three_of_the_truth(case):
+    """Calibration case: 10 modes at the stable step multiple (k = 2); true Eq. 24 RMSE 12.2 %."""
+    model, cmap, probe, driven = case["model"], case["cmap"], case["probe"], case["driven"]
+    rec = dy.make_recorder(model.n_spheres, [probe], [driven], field_stride=STRIDE, energy=False)
+    _, full, _ = dy.simulate(model, cmap, dy.initial_state(model, cmap), STEPS, rec, chunk=500)
+    rmap = rom.reduced_map(model, case["basis"])
+    k = rom.stable_step_multiple(model, rmap, divides=STRIDE)[0]
+    assert k == 2
+    _, red = case["reduced"](case["basis"].modes, k)
+    truth = metrics.rmse_percent(*metrics.shared_frames(full, red))
+    per_frame, percent = est.error_estimate(model, rmap, red, jacobi_inv=case["jacobi"])
+    assert 1 / 3 <= percent / truth <= 3, f"estimate {percent:.3g} %, true RMSE {truth:.3g} %"
+    # Thinning the evaluated frames (cost budget) changes the estimate little.
+    _, thinned = est.error_estimate(model, rmap, red, jacobi_inv=case["jacobi"], frame_stride=4)
+    assert abs(thinned / percent - 1) < 0.3
