@@ -40,8 +40,9 @@ def main():
     base = (ROOT / "experiments/beam_vibration.toml").read_text()
     rows = []
     for tol in args.tol:
-        text = base + f"\n[hyper_reduction]\ntolerance = {tol!r}\nmodes = {args.modes}\n"
-        cfg = C.parse_config(text, ROOT / "experiments", overrides=[f"rom.modes=[{args.modes}]"],
+        cfg = C.parse_config(base, ROOT / "experiments", overrides=[f"rom.modes=[{args.modes}]",
+                                                                   f"hyper_reduction.tolerance={tol!r}",
+                                                                   f"hyper_reduction.modes={args.modes}"],
                              default_name=f"beam_hyper_{tol:g}")
         t0 = time.perf_counter()
         path = run_experiment(cfg, out / f"tol_{tol:g}", only=["full_undamped", f"rom_m{args.modes}",

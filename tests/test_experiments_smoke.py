@@ -47,6 +47,9 @@ def test_beam_smoke_run_schema_and_info(tmp_path, capsys):
         assert a["rmse_global_percent"] > 0 and a["rmse_frames"] == 5
         # Offline: the snapshot run, its SVD and the stable step (JVP linearisation, compiled on first use).
         assert a["offline_time_s"] > 0
+        # The a-posteriori estimate: one value per field frame, from the reduced run alone.
+        assert rom["error_estimate"].shape == (5,) and rom["error_estimate"].attrs["units"] == "%"
+        assert a["error_estimate_percent"] > 0 and a["error_estimate_time_s"] > 0
         assert rom["modes"].shape == (3 * n_spheres, 5) and rom["pod_values"].shape[0] >= 5
         k = rom.attrs["k"]
         assert rom["dt"][()] == k * 7.545e-7 and rom["time"].shape == (50 // k,)

@@ -156,9 +156,9 @@ def test_plate_experiment_smoke(tmp_path):
     from jaxdem_pod.app.experiments import run_experiment
 
     text = (REPO / "experiments" / "plate_density_sweep.toml").read_text()
-    text += "\n[hyper_reduction]\ntolerance = 0.0\nmodes = 4\n"
     cfg = C.parse_config(text, base_dir=REPO / "experiments",
-                         overrides=["time.steps=60", "time.chunk=30", "sweep.snapshots_per_density=10", "sweep.modes=4"])
+                         overrides=["time.steps=60", "time.chunk=30", "sweep.snapshots_per_density=10", "sweep.modes=4",
+                                    "hyper_reduction.tolerance=0.0", "hyper_reduction.modes=4"])
     path = run_experiment(cfg, tmp_path, progress=False, vtk=True)
     names = plate.case_names(cfg)
     for rho in ("3600", "4000", "4400", "4800", "5200"):
@@ -194,6 +194,8 @@ def test_plate_experiment_smoke(tmp_path):
             for key in ("rmse_percent", "rmse_lower_bound_percent", "rmse_projection_percent", "rmse_global_percent"):
                 assert h.attrs[key] == pytest.approx(r.attrs[key], rel=1e-7), key   # same basis, same run
             np.testing.assert_allclose(h["probe/displacement"][:], r["probe/displacement"][:], rtol=1e-9, atol=1e-20)
+            for g in (h, r):   # the a-posteriori estimate, one value per field frame
+                assert g["error_estimate"].shape == (10,) and g.attrs["error_estimate_percent"] > 0
     assert "Hyper-reduced predictions" in (tmp_path / f"{cfg.name}.md").read_text()
     # --vtk: every case as a ParaView series, one file per stored frame
     for name in names:

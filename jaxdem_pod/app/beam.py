@@ -7,14 +7,16 @@ in the basis of case (ii)'s first snapshots.steps displacement fields), hrom_m<m
 from __future__ import annotations
 
 import dataclasses
+import functools
 import time
 
 import numpy as np
 
 from ..dem import dynamics as dy
 from ..dem import model as md
-from ..reduced import pod, rom
+from ..reduced import estimate, pod, rom
 from . import hyper_case, metrics, plots, report
+from .estimates import estimated_error
 from .build import build_setup, reduced_step
 from .experiments import Context, case_result
 
@@ -54,6 +56,8 @@ def run(ctx: Context) -> str:
     # report's figures); a run of the undamped full case alone skips it.
     snaps = snapshot_run(ctx, setup) if ctx.pending("full_damped") or ctx.wanted_any(reduced) else None
     basis = snaps.basis if snaps else None
+    # One block-Jacobi stiffness for every reduced case's error estimate, made when first needed.
+    jacobi = functools.cache(lambda: estimate.block_jacobi(setup.model))
     ctx.case("full_damped", lambda: damped_case(ctx, setup, snaps))
     full = ctx.case("full_undamped", lambda: undamped_case(ctx, setup))
 
@@ -61,7 +65,8 @@ def run(ctx: Context) -> str:
     for m in cfg.rom.modes if basis is not None else ():
         if m <= basis.n_modes:
             name = f"rom_m{m}"
-            res = ctx.case(name, lambda: run_reduced(ctx, name, setup, basis.truncate(m), full, snaps.offline_time_s))
+            res = ctx.case(name, lambda: run_reduced(ctx, name, setup, basis.truncate(m), full, snaps.offline_time_s,
+                                                      jacobi()))
             if res is not None:
                 results[name] = res
     hr = cfg.hyper_reduction
@@ -70,7 +75,7 @@ def run(ctx: Context) -> str:
         res = ctx.case(name, lambda: hyper_case.run_hyper_reduced(
             ctx, name, setup.model, setup.probe, lambda s: setup.recorder(field_stride=s), basis.truncate(hr.modes),
             full, results.get(f"rom_m{hr.modes}"), n_steps=cfg.time.steps, field_stride=cfg.output.field_stride,
-            training_steps=min(cfg.snapshots.steps, cfg.time.steps), offline_s=snaps.offline_time_s))
+            training_steps=min(cfg.snapshots.steps, cfg.time.steps), offline_s=snaps.offline_time_s, jacobi=jacobi()))
         if res is not None:
             results[name] = res
     return _report(ctx, setup, basis, full, results)
@@ -113,10 +118,11 @@ def undamped_case(ctx: Context, setup):
     return case_result(rec, timings, attrs={"damping": ctx.config.damping.run, "kind": "full"})
 
 
-def run_reduced(ctx: Context, name: str, setup, basis: pod.Basis, full, offline_s: float = 0.0
+def run_reduced(ctx: Context, name: str, setup, basis: pod.Basis, full, offline_s: float = 0.0, jacobi=None
                 ) -> "io.CaseResult":  # noqa: F821
     """Undamped reduced run; dt = k dt_full with k from the reduced stable step (Phi^T K Phi).
-    offline_s: the snapshot run and SVD it needed (s); offline_time_s adds the stable step."""
+    offline_s: the snapshot run and SVD it needed (s); offline_time_s adds the stable step.
+    jacobi: the model's `estimate.block_jacobi` for the error estimate."""
     cfg = ctx.config
     model = setup.model
     t0 = time.perf_counter()
@@ -128,6 +134,8 @@ def run_reduced(ctx: Context, name: str, setup, basis: pod.Basis, full, offline_
     _, recording, timings = ctx.simulate(name, model, rmap, dy.initial_state(model, rmap), cfg.time.steps // k, rec, k=k)
     attrs = {"kind": "reduced", "n_modes": basis.n_modes, "k": k, "omega_max_rad_s": step.omega_max,
              "dt_critical_s": step.dt_critical, "offline_time_s": offline_s + t_step}
+    per_frame, est = estimated_error(model, rmap, recording, k, jacobi=jacobi)
+    attrs.update(est)
     if full is not None:
         # With the floors of any basis of this size and of this basis on this truth: they
         # separate the basis' and the reduced dynamics' share of the error.
@@ -141,7 +149,8 @@ def run_reduced(ctx: Context, name: str, setup, basis: pod.Basis, full, offline_
                                                                k * model.dt, HF_CUTOFF)
         if PAPER_RMSE.get(basis.n_modes) is not None:
             attrs["paper_rmse_percent"] = PAPER_RMSE[basis.n_modes]
-    return case_result(recording, timings, modes=basis.modes, pod_values=basis.values, dt=k * model.dt, attrs=attrs)
+    return case_result(recording, timings, modes=basis.modes, pod_values=basis.values, dt=k * model.dt, attrs=attrs,
+                       error_estimate=per_frame)
 
 
 def _series(r) -> dict:
@@ -181,13 +190,15 @@ def _report(ctx: Context, setup, basis: pod.Basis, full, results) -> str:
                                 [[i + 1, basis.values[i], basis.values[i] / basis.values[0], PAPER_POV[i],
                                   PAPER_POV[i] / PAPER_POV[0]] for i in range(min(6, basis.values.size))]
                                 ) if basis is not None else "(no damped snapshot run in this invocation)"
-    extra = [[n, r.attrs.get("k"), *(r.attrs.get(a) for a in metrics.REDUCED_ERRORS), r.attrs.get("peak_uz_ratio"),
+    extra = [[n, r.attrs.get("k"), *(r.attrs.get(a) for a in metrics.REDUCED_ERRORS), r.attrs.get("error_estimate_percent"),
+              r.attrs.get("peak_uz_ratio"),
               r.attrs.get("hf_power_ratio"), r.wall_time_s, r.attrs.get("offline_time_s"), *metrics.speed_ups(full, r)]
              for n, r in results.items()]
     table2 = report.markdown_table(["modes", "RMSE % (ours)", "lower bound % (best m-mode basis)",
                                     "projection % (this basis)", "global error %", "RMSE % (paper)",
                                     "k = dt_r/dt", "dt_crit/dt", "wall s"], rows)
     table_x = report.markdown_table(["case", "k", "RMSE %", "lower bound %", "projection %", "global %",
+                                     "estimated RMSE % (no full run)",
                                      "peak |u_z| ratio", "power > 10 kHz ratio", "wall s", "offline s",
                                      "speed-up vs full (online)", "speed-up vs full (end to end)"], extra)
     sections = [("Table 2: RMSE vs number of modes (Eq. 24, fields every output.field_stride steps). The lower "

@@ -29,7 +29,8 @@ from .schema import ExperimentConfig
 
 
 def case_result(rec: dy.Recording, timings: dict, *, probe: int = 0, stress=None, strain=None,
-                modes=None, pod_values=None, dt=None, extra=None, units=None, attrs=None) -> io.CaseResult:
+                modes=None, pod_values=None, dt=None, extra=None, units=None, attrs=None,
+                error_estimate=None) -> io.CaseResult:
     """A results-file case from a recording (probe `probe` of the recorder's probes)."""
     n_frames = rec.fields.shape[0]
     extra, units = dict(extra or {}), dict(units or {})
@@ -41,7 +42,7 @@ def case_result(rec: dy.Recording, timings: dict, *, probe: int = 0, stress=None
         probe_velocity=rec.probe_velocity[:, probe], probe_acceleration=rec.probe_acceleration[:, probe],
         kinetic_energy=rec.kinetic_energy, fields=rec.fields.reshape(n_frames, -1, 3),
         field_steps=rec.field_steps, stress=stress, strain=strain, modes=modes, pod_values=pod_values,
-        dt=dt, extra=extra, units=units, attrs=attrs or {},
+        dt=dt, error_estimate=error_estimate, extra=extra, units=units, attrs=attrs or {},
         wall_time_s=float(timings.get("wall_time_s", 0.0)), compile_time_s=float(timings.get("compile_time_s", 0.0)),
     )
 

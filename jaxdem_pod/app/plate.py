@@ -31,6 +31,7 @@ from ..dem import model as md
 from ..reduced import pod, rom
 from ..studies import sweep
 from . import hyper_case, metrics, plots, report
+from .estimates import estimated_error
 from .build import build_setup, reduced_step
 from .experiments import Context, case_result
 
@@ -126,26 +127,28 @@ class _Plate:
         recs, timings = self.batch(prefix, models, rmaps, k=k)
         self._time(prefix, _time.perf_counter() - t0)
         out = []
-        for d, b, s, rec, truth in zip(densities, bases, steps, recs, truths):
+        for d, b, s, rec, truth, model, rmap in zip(densities, bases, steps, recs, truths, models, rmaps):
+            per_frame, est = estimated_error(model, rmap, rec, k)
             a = {"kind": "reduced", "density": float(d), "n_modes": b.n_modes, "k": k, "omega_max_rad_s": s.omega_max,
                  "dt_critical_s": s.dt_critical, "damping": 0.0,
-                 "offline_time_s": (offline_s + t_step) / len(densities)}
+                 "offline_time_s": (offline_s + t_step) / len(densities), **est}
             if truth is not None:
                 a.update(metrics.reduced_run_errors(truth, rec, b, self.free))
             if float(d) in PAPER_RMSE and prefix == "rom":
                 a["paper_rmse_percent"] = PAPER_RMSE[float(d)]
-            out.append(self.result(rec, timings, len(recs), a, basis=b, dt=k * float(self.model.dt)))
+            out.append(self.result(rec, timings, len(recs), a, basis=b, dt=k * float(self.model.dt),
+                                   error_estimate=per_frame))
         return out
 
     def result(self, rec: dy.Recording, timings: dict, n: int, attrs: dict, basis: pod.Basis | None = None,
-               dt: float | None = None):
+               dt: float | None = None, error_estimate=None):
         """A case from one member of a batch of n: the batch's wall time split evenly."""
         share = {key: v / n for key, v in timings.items()}
         attrs = {**attrs, "batch_size": n, "batch_wall_time_s": timings["wall_time_s"],
                  "batch_compile_time_s": timings["compile_time_s"]}
         return case_result(rec, share, modes=None if basis is None else basis.modes,
                            pod_values=None if basis is None else basis.values, dt=dt or float(self.model.dt),
-                           attrs=attrs)
+                           attrs=attrs, error_estimate=error_estimate)
 
 
 def run(ctx: Context) -> str:
@@ -269,12 +272,14 @@ def _report(ctx: Context, p: _Plate, pooled, truth, preds, own, kfold, pred_d, t
                      None if r is None else r.attrs.get("rmse_vs_own_basis_percent"),
                      None if r is None else r.attrs.get("k"),
                      *(None if r is None else r.attrs.get(a) for a in metrics.REDUCED_ERRORS[1:]),
+                     None if r is None else r.attrs.get("error_estimate_percent"),
                      *metrics.speed_ups(truth.get(f"full/{rho_name(d)}"), r)])
     table3 = report.markdown_table(["density (kg/m^3)", "RMSE % ROM vs full (ours)", "RMSE % (paper)",
                                     "RMSE % own basis vs full", "RMSE % ROM vs own basis", "k = dt_r/dt",
                                     "lower bound % (best basis of that size for the truth)",
                                     "projection % (truth onto the pooled basis)", "global error % ROM vs full",
-                                    "speed-up vs full (online)", "speed-up vs full (end to end)"], rows)
+                                    "estimated RMSE % (no full run)", "speed-up vs full (online)",
+                                    "speed-up vs full (end to end)"], rows)
     if any(r[1] is not None for r in rows):
         figs.append(plots.plot_table_bars([f"{r[0]:g}" for r in rows], [r[1] if r[1] is not None else np.nan for r in rows],
                                           [r[2] if r[2] is not None else np.nan for r in rows],
@@ -283,14 +288,14 @@ def _report(ctx: Context, p: _Plate, pooled, truth, preds, own, kfold, pred_d, t
               kfold[f"kfold/{rho_name(d)}"].attrs.get("rmse_percent"), kfold[f"kfold/{rho_name(d)}"].attrs.get("k")]
              for d in train_d if f"kfold/{rho_name(d)}" in kfold]
     ktable = report.markdown_table(["held-out density", "basis from", "RMSE % vs full (kfold_truth)", "k"], krows)
-    hrows = [[r.attrs.get("density"), *(r.attrs.get(a) for a in metrics.REDUCED_ERRORS),
+    hrows = [[r.attrs.get("density"), *(r.attrs.get(a) for a in metrics.REDUCED_ERRORS), r.attrs.get("error_estimate_percent"),
               r.attrs.get("rmse_vs_rom_percent"), r.attrs.get("n_sampled_bonds"), r.attrs.get("n_bonds"),
               r.attrs.get("k"),
               r.attrs.get("rom_step_cost_s", np.nan) / r.attrs["step_cost_s"] if r.attrs.get("step_cost_s") else None,
               r.attrs.get("offline_time_s"), *metrics.speed_ups(truth.get(f"full/{rho_name(r.attrs['density'])}"), r)]
              for r in (hrom or {}).values()]
     htable = report.markdown_table(["density (kg/m^3)", "RMSE % vs full", "lower bound %", "projection %",
-                                    "global error %", "RMSE % vs rom", "sampled bonds", "bonds", "k",
+                                    "global error %", "estimated RMSE %", "RMSE % vs rom", "sampled bonds", "bonds", "k",
                                     "rom / hrom cost per step", "offline s", "speed-up vs full (online)",
                                     "speed-up vs full (end to end)"], hrows) if hrows else None
     trows = [[key, v] for key, v in p.timings.items()]

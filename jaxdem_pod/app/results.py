@@ -23,6 +23,7 @@ UNITS = {
     "modes": "1",
     "pod_values": "m^2",
     "dt": "s",
+    "error_estimate": "%",
 }
 UNSPECIFIED_UNITS = "unspecified"
 
@@ -39,6 +40,7 @@ DATASETS = {
     "strain": "strain",
     "modes": "modes",
     "pod_values": "pod_values",
+    "error_estimate": "error_estimate",
 }
 TIMING_ATTRS = ("wall_time_s", "compile_time_s")
 
@@ -61,6 +63,8 @@ class CaseResult:
         modes: reduced cases only; POD basis, [3N, m], DOF 3 i + c is component c of sphere i.
         pod_values: POD values of the snapshot set, [k] (units m^2 unless ``units`` says else).
         dt: time step, s.
+        error_estimate: reduced cases only; the a-posteriori estimate of each field frame's
+            relative error, percent, [frames] (`reduced.estimate`, no full-order run needed).
         extra: further named arrays, stored under ``extra/`` (nested dicts: nested groups).
         units: units by dataset path in the case group: ``"extra/<name>"`` (``"extra/a/b"``
             when nested) for the extra arrays, which are "unspecified" otherwise, or overrides
@@ -82,6 +86,7 @@ class CaseResult:
     modes: Any = None
     pod_values: Any = None
     dt: float | None = None
+    error_estimate: Any = None
     extra: dict = dataclasses.field(default_factory=dict)
     units: dict = dataclasses.field(default_factory=dict)
     attrs: dict = dataclasses.field(default_factory=dict)
@@ -129,6 +134,8 @@ def check_shapes(r: CaseResult) -> None:
         raise ValueError(f"modes must have shape [3N, m], got {r.modes.shape}")
     if r.pod_values is not None and r.pod_values.ndim != 1:
         raise ValueError(f"pod_values must be 1-D, got {r.pod_values.shape}")
+    if r.error_estimate is not None and r.error_estimate.shape != (r.fields.shape[0],):
+        raise ValueError(f"error_estimate must have shape ({r.fields.shape[0]},), got {r.error_estimate.shape}")
 
 
 def write_dataset(group: h5py.Group, name: str, value, units: str) -> None:

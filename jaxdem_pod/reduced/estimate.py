@@ -23,13 +23,9 @@ Temporal (what the larger step k dt does): `dephasing` -- the free-vibration par
 mode (|modal acceleration| / omega_i^2) runs at the leapfrog frequency of k dt instead of that of
 dt and dephases, e_t,j = sqrt(sum_i (A_i(t_j) |Phi psi_i| min(eps_i t_j, sqrt 2))^2); 0 for k = 1.
 
-Lead (`lead_error`): a step of k dt sees the prescribed shear increments k dt ahead instead of dt,
-so the response leads by about (k - 1) dt: e_v,j = (k - 1) dt |du/dt(t_j)|; 0 for k = 1. It decides
-the frames where |u| passes near zero, which dominate Eq. 24.
-
-Per frame: est_j = 100 sqrt((C_s |e_s,j|)^2 + (C_t e_t,j)^2 + (C_v e_v,j)^2) / |u_j| (percent; |.| the Euclidean
+Per frame: est_j = 100 sqrt((C_s |e_s,j|)^2 + (C_t e_t,j)^2) / |u_j| (percent; |.| the Euclidean
 norm over all DOFs; frames with u_j = 0 skipped); for the run: percent = sqrt(mean_j est_j^2), the
-average of the paper's Eq. 24 RMSE that it estimates. (C_s, C_t, C_v) = CALIBRATION.
+average of the paper's Eq. 24 RMSE that it estimates. (C_s, C_t) = CALIBRATION.
 
 Cost: one full-order force evaluation per evaluated frame, plus (once per run) up to CG_ITERATIONS
 (alpha), m (reduced modes, k > 1 only) and 3 x (colours) (D, once per model) linearised evaluations.
@@ -49,10 +45,9 @@ import numpy as np
 from ..dem import dynamics as dy
 
 __all__ = ["CALIBRATION", "error_estimate", "frame_stride_for_budget", "frame_terms", "block_jacobi", "reduced_modes",
-           "dephasing", "lead_error", "leapfrog_frequency"]
+           "dephasing", "leapfrog_frequency"]
 
-# Calibration (C_s, C_t, C_v), dimensionless. C_v = 1 (the lead is (k - 1) dt; fitted freely it
-# came out 1.0). C_s, C_t fitted once by least squares of log(estimate / true Eq. 24 RMSE)
+# Calibration (C_s, C_t), dimensionless, fitted once by least squares of log(estimate / true Eq. 24 RMSE)
 # (Nelder-Mead on log C) over 62 reduced runs of the 489-sphere test block (tests/conftest.py:
 # face y = -0.05 m fixed, face y = +0.05 m driven along z by A sin(2 pi f t), f = 2.5 kHz and
 # 12 kHz (its first bending mode), A = 2e-6 .. 2e-4 m, sudden and ramped starts, eps_crack_onset
@@ -61,7 +56,9 @@ __all__ = ["CALIBRATION", "error_estimate", "frame_stride_for_budget", "frame_te
 # True RMSE 0.29 % .. 154 %: Spearman 0.93, 59 of 62 within a factor 3 (worst: 3-mode resonant
 # damaging runs, 150 % estimated as 46 %; a ramped 10-mode run, 0.97 % as 3.3 %). On the app's
 # beam (1988 spheres) it reads 100 .. 140 % runs as 18 .. 51 %: low by 2.2 .. 8 (commit message).
-# Scripts, logs: /work/scratch/est/ (cases2.py, eval3.py, fit2.py, appeval.py).
+# The fit had a third term for the driven face's lead of k - 1 base steps at k > 1 (coefficient
+# 1.0); the integrator now keeps that lead at one base step (`dy.prescribed_motion`), so the term
+# and the error it modelled are gone. Scripts, logs: /work/scratch/est/ (cases2.py, eval3.py, fit2.py).
 # The block-Jacobi stiffness of a sphere whose bonds have mean damage omega is scaled by
 # max(1 - omega, DAMAGE_FLOOR) (secant softening; a fully broken sphere counts 20 times softer).
 DAMAGE_FLOOR = 0.05
@@ -70,7 +67,7 @@ CG_ITERATIONS = 100
 # Dynamic compliance (K - w^2 M)^-1 at the load frequency instead of K^-1: off; on the calibration set
 # it blew up for runs driven at an eigenfrequency (factor 30 over), see the commit message.
 DYNAMIC = False
-CALIBRATION = (1.44, 0.120, 1.0)  # (C_s, C_t, C_v)
+CALIBRATION = (1.44, 0.120)  # (C_s, C_t)
 
 
 def _greedy_colouring(n: int, i: np.ndarray, j: np.ndarray) -> np.ndarray:
@@ -118,18 +115,18 @@ def block_jacobi(model: dy.Model) -> jax.Array:
     return jnp.asarray(np.where(free[:, :, None] & free[:, None, :], inv, 0.0))
 
 
-@functools.partial(jax.jit, static_argnames=("k",))
-def _replay(model, fields, steps, k):
+@jax.jit
+def _replay(model, fields, steps):
     """Internal forces [F, 3N] (N) and mean bond damage per sphere [F, N] at the frames (fields
-    [F, 3N] m at base steps `steps` [F]) with
-    the bond histories replayed from rest along the frames; prescribed DOFs of the shear
-    increment one step of k base steps ahead (`dy.prescribed_motion`)."""
+    [F, 3N] m at base steps `steps` [F]) with the bond histories replayed from rest along the
+    frames; prescribed DOFs of the shear increment one base step ahead, as the integrator's
+    force sees them at any step multiple (`dy.prescribed_motion`)."""
     cmap = dy.full_map(model)
     state0 = dy.initial_state(model, cmap)
     free = model.free
 
     def shear_path(u, n):
-        return jnp.where(free, u, model.loads.displacement((n + k) * model.dt))
+        return jnp.where(free, u, model.loads.displacement((n + 1) * model.dt))
 
     def body(carry, x):
         bonds, contacts, s_prev, n_prev = carry
@@ -174,7 +171,7 @@ def _compliance_factor(model, rmap, force, jacobi_inv, iterations, dynamic):
     from .rom import stiffness_operator
     cmap = dy.full_map(model)
     state = dy.initial_state(model, cmap)
-    u, v, _ = dy.force_inputs(model, cmap, state, model.dt)
+    u, v, _ = dy.force_inputs(model, cmap, state)
     kop = stiffness_operator(model, state, u, v, model.dt)
     free, phi, m = model.free, rmap.basis, model.dof_masses()
     freq = model.loads.sine_frequency
@@ -211,7 +208,7 @@ def _stiffness_columns(model, columns):
     from .rom import stiffness_operator
     cmap = dy.full_map(model)
     state = dy.initial_state(model, cmap)
-    u, v, _ = dy.force_inputs(model, cmap, state, model.dt)
+    u, v, _ = dy.force_inputs(model, cmap, state)
     return jax.lax.map(stiffness_operator(model, state, u, v, model.dt), columns, batch_size=32)
 
 
@@ -236,16 +233,6 @@ def dephasing(omega, shape_norm, modal_acc, times, k: int, dt: float) -> np.ndar
     return np.sqrt(np.sum((growth * run * np.asarray(shape_norm)[None, :]) ** 2, axis=1))
 
 
-def lead_error(fields, times, k: int, dt: float) -> np.ndarray:
-    """Displacement error (m) per frame [F] of the driven faces' lead: the force of a step of k dt
-    sees the prescribed shear increments one step ahead (`dy.prescribed_motion`), k dt in the
-    reduced run against dt in the full one, so the response leads by about (k - 1) dt:
-    e_v,j = (k - 1) dt |du/dt (t_j)|, the velocity from the frames (fields [F, 3N] m at times [F] s)."""
-    if k <= 1 or len(times) < 2:
-        return np.zeros(len(times))
-    return (k - 1) * dt * np.linalg.norm(np.gradient(np.asarray(fields), np.asarray(times, float), axis=0), axis=1)
-
-
 def frame_terms(model: dy.Model, rmap, fields, field_steps, k: int, jacobi_inv=None, modes=None, soften=True,
                 cg_iterations: int = CG_ITERATIONS, dynamic: bool = DYNAMIC):
     """(spatial [F] m, temporal [F] m, residual norms [F, 3]) of the frames (fields [F, 3N] m at base
@@ -253,7 +240,7 @@ def frame_terms(model: dy.Model, rmap, fields, field_steps, k: int, jacobi_inv=N
     `_compliance_factor` on the frame of the largest residual, 1 with cg_iterations = 0) and
     `dephasing`; modes: an earlier `reduced_modes(model, rmap)`."""
     fields = jnp.asarray(fields).reshape(len(field_steps), -1)
-    forces, damage = _replay(model, fields, jnp.asarray(field_steps, jnp.int64), int(k))
+    forces, damage = _replay(model, fields, jnp.asarray(field_steps, jnp.int64))
     if not soften:
         damage = jnp.zeros_like(damage)
     jacobi_inv = block_jacobi(model) if jacobi_inv is None else jacobi_inv
@@ -282,7 +269,7 @@ def frame_stride_for_budget(n_frames: int, n_run_steps: int, budget: float = 0.1
 
 def error_estimate(model: dy.Model, rmap, recording, *, k: int | None = None, frame_stride: int = 1,
                    jacobi_inv=None, modes=None, cg_iterations: int = CG_ITERATIONS,
-                   calibration: tuple[float, float, float] | None = None) -> tuple[np.ndarray, float]:
+                   calibration: tuple[float, float] | None = None) -> tuple[np.ndarray, float]:
     """Estimated Eq. 24 error of a reduced run from its recording alone.
 
     Args:
@@ -295,7 +282,7 @@ def error_estimate(model: dy.Model, rmap, recording, *, k: int | None = None, fr
             of the others interpolated linearly in time, then divided by their own |u|; see `frame_stride_for_budget`.
         jacobi_inv: `block_jacobi(model)` to reuse between runs of one model.
         modes: `reduced_modes(model, rmap)` if already computed.
-        calibration: (C_s, C_t, C_v) (default CALIBRATION).
+        calibration: (C_s, C_t) (default CALIBRATION).
 
     Returns:
         (per_frame [F] percent, percent): the estimated relative error of each field frame and the
@@ -306,14 +293,13 @@ def error_estimate(model: dy.Model, rmap, recording, *, k: int | None = None, fr
     n_frames = fields.shape[0]
     if k is None:
         k = int(recording.steps[1] - recording.steps[0]) if len(recording.steps) > 1 else 1
-    c_s, c_t, c_v = CALIBRATION if calibration is None else calibration
+    c_s, c_t = CALIBRATION if calibration is None else calibration
     pick = np.unique(np.concatenate([np.arange(0, n_frames, max(1, int(frame_stride))), [n_frames - 1]]))
     spatial, temporal, _ = frame_terms(model, rmap, fields[pick], steps[pick], k, jacobi_inv, modes,
                                        cg_iterations=cg_iterations)
     err2 = (c_s * spatial) ** 2 + (c_t * temporal) ** 2  # m^2, at the evaluated frames
     if pick.size < n_frames:  # the error is smooth in time, |u| is not (zero crossings): interpolate the error
         err2 = np.interp(steps, steps[pick], err2)
-    err2 = err2 + (c_v * lead_error(fields.reshape(n_frames, -1), steps * model.dt, k, model.dt)) ** 2
     unorm = np.linalg.norm(fields.reshape(n_frames, -1), axis=1)
     per_frame = 100.0 * np.sqrt(err2) / np.where(unorm > 0, unorm, 1.0) * (unorm > 0)
     keep = unorm > 0
