@@ -56,6 +56,11 @@ __all__ = ["CALIBRATION", "error_estimate", "frame_stride_for_budget", "frame_te
 # True RMSE 0.29 % .. 154 %: Spearman 0.93, 59 of 62 within a factor 3 (worst: 3-mode resonant
 # damaging runs, 150 % estimated as 46 %; a ramped 10-mode run, 0.97 % as 3.3 %). On the app's
 # beam (1988 spheres) it reads 100 .. 140 % runs as 18 .. 51 %: low by 2.2 .. 8 (commit message).
+# Checked on the shipped experiments (benchmarks/error_estimate.py on the results of
+# beam_vibration, beam_vibration_elastic, plate_density_sweep_elastic, 32 reduced cases) it does NOT
+# hold: 3 of 32 within a factor 3, Spearman -0.46 (the elastic plate's 0.65 % runs read 34-47 %,
+# the resonant damaging beam's 100-144 % runs read 12-33 %); only the beam's k = 2 runs are close
+# (0.9-1.7x). Experimental until recalibrated on those setups (NOTES.md, issue 16).
 # The fit had a third term for the driven face's lead of k - 1 base steps at k > 1 (coefficient
 # 1.0); the integrator now keeps that lead at one base step (`dy.prescribed_motion`), so the term
 # and the error it modelled are gone. Scripts, logs: /work/scratch/est/ (cases2.py, eval3.py, fit2.py).

@@ -1,0 +1,81 @@
+"""The a-posteriori error estimate against the true Eq. 24 RMSE over the reduced cases of results
+files (issue 16): the estimate is recomputed from each case's stored fields alone (`reduced.estimate`,
+as the app stores it in `error_estimate_percent`), so results written before the estimate existed
+can be checked too.
+
+    .venv/bin/python benchmarks/error_estimate.py [--calibration=C_s,C_t] RESULTS.h5 [RESULTS.h5 ...]
+
+Prints one row per reduced case (true RMSE, estimate, ratio, cost of the estimate vs the run) and
+the two measures of the issue: how many cases lie within a factor 3, and the Spearman rank
+correlation of estimate and truth.
+"""
+from __future__ import annotations
+
+import sys
+import time
+from types import SimpleNamespace
+
+import h5py
+import numpy as np
+import scipy.stats
+
+import jaxdem_pod  # noqa: F401  (float64)
+from jaxdem_pod.app.build import build_setup
+from jaxdem_pod.app.config import parse_config
+from jaxdem_pod.reduced import estimate, rom
+
+
+def cases(path):
+    """(config, [(name, group attrs, fields, field_steps, steps, modes)]) of the reduced cases."""
+    out = []
+    with h5py.File(path, "r") as f:
+        cfg = parse_config(f.attrs["config"])
+
+        def visit(name, g):
+            if isinstance(g, h5py.Group) and g.attrs.get("kind") in ("reduced", "hyper_reduced") \
+                    and "rmse_percent" in g.attrs and "modes" in g:
+                n_steps = g["time"].shape[0]
+                out.append((name, dict(g.attrs), g["fields"][()], g["field_steps"][()], np.arange(n_steps),
+                            g["modes"][()]))
+        f.visititems(visit)
+    return cfg, out
+
+
+def main(paths, calibration=None):
+    rows = []
+    for path in paths:
+        cfg, found = cases(path)
+        models = {}
+        for name, attrs, fields, field_steps, steps, modes in found:
+            density = attrs.get("density")
+            if density not in models:
+                setup = build_setup(cfg, density=density, damping=0.0)
+                models[density] = (setup.model, estimate.block_jacobi(setup.model))
+            model, jac = models[density]
+            k = int(attrs["k"])
+            rmap = rom.reduced_map(model, modes)
+            rec = SimpleNamespace(fields=fields.reshape(fields.shape[0], -1), field_steps=field_steps, steps=steps * k)
+            stride = estimate.frame_stride_for_budget(fields.shape[0], steps.size)
+            t0 = time.perf_counter()
+            _, pct = estimate.error_estimate(model, rmap, rec, k=k, frame_stride=stride, jacobi_inv=jac,
+                                             calibration=calibration)
+            cost = time.perf_counter() - t0
+            rows.append((f"{cfg.name}:{name}", k, attrs["rmse_percent"], pct, cost / max(attrs["wall_time_s"], 1e-9)))
+    print("| case | k | true RMSE % | estimate % | estimate / true | estimate time / run wall |")
+    print("|---|---|---|---|---|---|")
+    for name, k, true, est, cost in rows:
+        print(f"| {name} | {k} | {true:.3g} | {est:.3g} | {est / true:.2f} | {cost:.2f} |")
+    true = np.array([r[2] for r in rows])
+    est = np.array([r[3] for r in rows])
+    within = np.sum((est / true <= 3) & (est / true >= 1 / 3))
+    rho = scipy.stats.spearmanr(true, est).statistic if len(rows) > 2 else float("nan")
+    print(f"\n{within} of {len(rows)} within a factor 3; Spearman rank correlation {rho:.3f}")
+    return rows
+
+
+if __name__ == "__main__":
+    args = sys.argv[1:]
+    cal = None
+    if args and args[0].startswith("--calibration="):
+        cal = tuple(float(x) for x in args.pop(0).split("=", 1)[1].split(","))
+    main(args, cal)
