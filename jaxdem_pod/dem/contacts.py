@@ -17,7 +17,6 @@ import jax.numpy as jnp
 import numpy as np
 from jax_md import partition, space
 
-from . import cpm
 from . import slots as sl
 from .specimen import Specimen
 

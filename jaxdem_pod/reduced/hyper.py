@@ -29,7 +29,6 @@ import jax.numpy as jnp
 import numpy as np
 import scipy.linalg
 
-from ..dem import cpm
 from ..dem import slots as sl
 from ..dem import dynamics as dy
 from .rom import ReducedMap
