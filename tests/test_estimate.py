@@ -7,7 +7,6 @@ damped (0.3) run; undamped reduced runs of 2000 steps, fields every 10 steps.
 import numpy as np
 import pytest
 
-import jaxdem_pod  # noqa: F401  (float64)
 from jaxdem_pod.app import metrics
 from jaxdem_pod.dem import dynamics as dy, loads as ld, model as md, specimen as sp
 from jaxdem_pod.reduced import estimate as est, pod, rom
@@ -52,6 +51,7 @@ def test_full_rank_basis_has_no_error(case):
     assert percent < 1e-6 and np.all(per_frame < 1e-6)
 
 
+@pytest.mark.slow
 def test_estimate_grows_when_modes_are_removed(case):
     model, basis = case["model"], case["basis"]
     values = {}
@@ -61,8 +61,9 @@ def test_estimate_grows_when_modes_are_removed(case):
     assert values[3] > 1.5 * values[10] > 0
 
 
+@pytest.mark.slow
 def test_estimate_within_factor_three_of_the_truth(case):
-    """Calibration case: 10 modes at the stable step multiple (k = 2); true Eq. 24 RMSE 12.2 %."""
+    """Calibration case of the (experimental) estimate: 10 modes at the stable step multiple (k = 2)."""
     model, cmap, probe, driven = case["model"], case["cmap"], case["probe"], case["driven"]
     rec = dy.make_recorder(model.n_spheres, [probe], [driven], field_stride=STRIDE, energy=False)
     _, full, _ = dy.simulate(model, cmap, dy.initial_state(model, cmap), STEPS, rec, chunk=500)

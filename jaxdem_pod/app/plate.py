@@ -21,6 +21,7 @@ Full-order cases store the per-sphere damage at the field frames (extra/damage_f
 """
 from __future__ import annotations
 
+import functools
 import time as _time
 
 import jax
@@ -28,7 +29,7 @@ import numpy as np
 
 from ..dem import dynamics as dy
 from ..dem import model as md
-from ..reduced import pod, rom
+from ..reduced import estimate, pod, rom
 from ..studies import sweep
 from . import hyper_case, metrics, plots, report
 from .estimates import estimated_error
@@ -74,6 +75,12 @@ class _Plate:
         self.free = np.asarray(self.model.free)
         self.devices = jax.devices() if len(jax.devices()) > 1 else None
         self.timings: dict[str, float] = {}
+
+    @functools.cached_property
+    def jacobi(self):
+        """Block-Jacobi stiffness of the error estimates (`estimate.block_jacobi`): the stiffness
+        does not depend on the density, so one serves every member and case."""
+        return estimate.block_jacobi(self.model)
 
     def recorder(self, stride: int, damage: bool = False) -> dy.Recorder:
         """Probe, driven-face force and fields every `stride` steps; with `damage` also the
@@ -128,7 +135,7 @@ class _Plate:
         self._time(prefix, _time.perf_counter() - t0)
         out = []
         for d, b, s, rec, truth, model, rmap in zip(densities, bases, steps, recs, truths, models, rmaps):
-            per_frame, est = estimated_error(model, rmap, rec, k)
+            per_frame, est = estimated_error(model, rmap, rec, k, jacobi=self.jacobi)
             a = {"kind": "reduced", "density": float(d), "n_modes": b.n_modes, "k": k, "omega_max_rad_s": s.omega_max,
                  "dt_critical_s": s.dt_critical, "damping": 0.0,
                  "offline_time_s": (offline_s + t_step) / len(densities), **est}
@@ -202,7 +209,7 @@ def run(ctx: Context) -> str:
                     ctx, n, model, p.setup.probe, p.recorder, basis, truth.get(f"full/{rho_name(d)}"), rom_case,
                     n_steps=p.steps, field_stride=p.stride, training_steps=p.steps,
                     k=None if rom_case is None else rom_case.attrs["k"],
-                    offline_s=p.timings.get("svd (pooled)", 0.0) / len(pred_d))
+                    offline_s=p.timings.get("svd (pooled)", 0.0) / len(pred_d), jacobi=p.jacobi)
                 res.attrs["density"] = float(d)
                 p._time("hrom", _time.perf_counter() - t0)
                 return res
