@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 import jaxdem_pod  # noqa: F401  (float64)
-from jaxdem_pod.dem import cpm
+from jaxdem_pod.dem import cpm, loads as ld, model as md
 from jaxdem_pod.dem import specimen as sp
 
 BEAM_DT = 7.545e-7  # s, experiments.md (0.482 of the P-wave step)
@@ -41,3 +41,19 @@ def material() -> cpm.CpmMaterial:
 @pytest.fixture
 def rng():
     return np.random.default_rng(12345)
+
+
+def block_faces(block: sp.Specimen):
+    """(fixed face y = -0.05 m, driven face y = +0.05 m, probe at the centre) of the block."""
+    return (sp.spheres_near_plane(block, "y", -0.05, 7e-3), sp.spheres_near_plane(block, "y", 0.05, 7e-3),
+            sp.nearest_sphere(block, (0.0, 0.0, 0.0)))
+
+
+def block_vibration(block: sp.Specimen, material: cpm.CpmMaterial, amplitude: float = 2e-5, frequency: float = 2.5e3):
+    """Application 1 in small: the driven face follows amplitude sin(2 pi frequency t) along z (m, Hz).
+    Returns the undamped and the damped (0.3, the snapshot runs') models, the driven face and the probe."""
+    _, driven, probe = faces = block_faces(block)
+    loads = ld.LoadBuilder(block.n_spheres).fix(faces[0]).sine(driven, (0, 0, 1), amplitude, frequency).build()
+    undamped, _ = md.build_model(block, material, loads, BEAM_DT, damping=0.0)
+    damped, _ = md.build_model(block, material, loads, BEAM_DT, damping=0.3)
+    return undamped, damped, driven, probe

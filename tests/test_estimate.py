@@ -8,10 +8,10 @@ import numpy as np
 import pytest
 
 from jaxdem_pod.app import metrics
-from jaxdem_pod.dem import dynamics as dy, loads as ld, model as md, specimen as sp
+from jaxdem_pod.dem import dynamics as dy
 from jaxdem_pod.reduced import estimate as est, pod, rom
 
-from conftest import BEAM_DT
+from conftest import block_vibration
 
 STEPS = 2000
 STRIDE = 10
@@ -19,12 +19,7 @@ STRIDE = 10
 
 @pytest.fixture(scope="module")
 def case(block, material):
-    fixed = sp.spheres_near_plane(block, "y", -0.05, 7e-3)
-    driven = sp.spheres_near_plane(block, "y", 0.05, 7e-3)
-    probe = sp.nearest_sphere(block, (0.0, 0.0, 0.0))
-    loads = ld.LoadBuilder(block.n_spheres).fix(fixed).sine(driven, (0, 0, 1), 2e-5, 2.5e3).build()
-    undamped, _ = md.build_model(block, material, loads, BEAM_DT, damping=0.0)
-    damped, _ = md.build_model(block, material, loads, BEAM_DT, damping=0.3)
+    undamped, damped, driven, probe = block_vibration(block, material)
     cmap = dy.full_map(undamped)
     every = dy.make_recorder(block.n_spheres, [probe], [driven], field_stride=1, energy=False)
     _, snaps, _ = dy.simulate(damped, cmap, dy.initial_state(damped, cmap), 1000, every, chunk=500)

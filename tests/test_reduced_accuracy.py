@@ -25,17 +25,12 @@ import pytest
 
 import jaxdem_pod  # noqa: F401  (float64)
 from jaxdem_pod.app import metrics
-from jaxdem_pod.dem import dynamics as dy, loads as ld, model as md, specimen as sp
+from jaxdem_pod.dem import dynamics as dy, loads as ld, model as md
 from jaxdem_pod.reduced import adaptive as ad, pod, rom
 
-from conftest import BEAM_DT
+from conftest import BEAM_DT, block_faces, block_vibration
 
 BAND = 0.03  # relative band around a pinned value
-
-
-def _faces(block):
-    return (sp.spheres_near_plane(block, "y", -0.05, 7e-3), sp.spheres_near_plane(block, "y", 0.05, 7e-3),
-            sp.nearest_sphere(block, (0.0, 0.0, 0.0)))
 
 
 def _pinned(value, measured, what):
@@ -52,10 +47,7 @@ VIB_BOUND = 2.43469     # %, rmse_lower_bound_percent of the full run for 10 mod
 
 @pytest.fixture(scope="module")
 def vibration(block, material):
-    fixed, driven, probe = _faces(block)
-    loads = ld.LoadBuilder(block.n_spheres).fix(fixed).sine(driven, (0, 0, 1), 2e-5, 2.5e3).build()
-    undamped, _ = md.build_model(block, material, loads, BEAM_DT, damping=0.0)
-    damped, _ = md.build_model(block, material, loads, BEAM_DT, damping=0.3)
+    undamped, damped, driven, probe = block_vibration(block, material)
     cmap = dy.full_map(undamped)
     every_step = dy.make_recorder(block.n_spheres, [probe], [driven], field_stride=1, energy=False)
     # Same compiled chunk for both full-order runs (damping is a value, not a shape).
@@ -106,7 +98,7 @@ def _stress_strain(rec):
 
 @pytest.fixture(scope="module")
 def stretch(block, material):
-    fixed, driven, probe = _faces(block)
+    fixed, driven, probe = block_faces(block)
     loads = ld.LoadBuilder(block.n_spheres).fix(fixed).constant_velocity(driven, (0.0, STRETCH_SPEED, 0.0)).build()
     model, _ = md.build_model(block, material, loads, BEAM_DT)
     cmap = dy.full_map(model)

@@ -242,6 +242,7 @@ def prescribed_motion(model: Model, t, k: int = 1):
     lp = model.loads.displacement
     dt = k * model.dt
     up, um, uf = lp(t), lp(t - dt), lp(t + dt)
+    # At k = 1 both forms are the same difference; the first keeps full-order runs bit for bit.
     v_force = (uf - up) / dt if k == 1 else (lp(t + model.dt) - lp(t + model.dt - dt)) / dt
     return up, v_force, (uf - um) / (2 * dt), (uf - 2 * up + um) / (dt * dt)
 

@@ -43,6 +43,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ..dem import dynamics as dy
+from . import rom
 
 __all__ = ["CALIBRATION", "error_estimate", "frame_stride_for_budget", "frame_terms", "block_jacobi", "reduced_modes",
            "dephasing", "leapfrog_frequency"]
@@ -148,18 +149,30 @@ def _replay(model, fields, steps):
     return forces, damage
 
 
+def _residual(model, rmap, f):
+    """(I - M Phi M_q^-1 Phi^T) f on the free DOFs (N), and Phi^T f (the reduced force), of a
+    full-order force f [3N] (N)."""
+    f = jnp.where(model.free, f, 0.0)
+    fq = rmap.basis.T @ f
+    return jnp.where(model.free, f - model.dof_masses() * (rmap.basis @ (rmap.mass_inv @ fq)), 0.0), fq
+
+
+def _rest_stiffness(model):
+    """The tangent stiffness operator u -> K u (N) of the free DOFs at rest (`rom.stiffness_operator`)."""
+    cmap = dy.full_map(model)
+    state = dy.initial_state(model, cmap)
+    u, v, _ = dy.force_inputs(model, cmap, state)
+    return rom.stiffness_operator(model, state, u, v, model.dt)
+
+
 @jax.jit
 def _residual_terms(model, rmap, forces, damage, jacobi_inv, psi):
     """Per frame: [|r_j| N, |D^-1 r_j| m, |f_j| N] of r_j = (I - M Phi M_q^-1 Phi^T) f_j on the free
     DOFs, and the modal accelerations psi^T Phi^T f_j [F, m] (m/s^2 per unit modal mass)."""
-    phi, m = rmap.basis, model.dof_masses()
-    free = model.free
-
     def one(x):
         f, omega = x
-        f = jnp.where(free, f, 0.0)
-        fq = phi.T @ f
-        r = jnp.where(free, f - m * (phi @ (rmap.mass_inv @ fq)), 0.0)
+        f = jnp.where(model.free, f, 0.0)
+        r, fq = _residual(model, rmap, f)
         soft = 1.0 / jnp.maximum(1.0 - omega, DAMAGE_FLOOR)  # damaged spheres are softer
         e = (soft[:, None] * jnp.einsum("sab,sb->sa", jacobi_inv, r.reshape(-1, 3))).reshape(-1)
         return jnp.stack([jnp.linalg.norm(r), jnp.linalg.norm(e), jnp.linalg.norm(f)]), psi.T @ fq
@@ -173,16 +186,11 @@ def _compliance_factor(model, rmap, force, jacobi_inv, iterations, dynamic):
     frame's force f [3N] (N): how much the global (dynamic) compliance of the free DOFs at the
     fastest load frequency w (rad/s; 0 without sine loads or with dynamic=False) exceeds the
     block-Jacobi one. BiCGSTAB preconditioned by D^-1, `iterations` at most, on the tangent at rest."""
-    from .rom import stiffness_operator
-    cmap = dy.full_map(model)
-    state = dy.initial_state(model, cmap)
-    u, v, _ = dy.force_inputs(model, cmap, state)
-    kop = stiffness_operator(model, state, u, v, model.dt)
-    free, phi, m = model.free, rmap.basis, model.dof_masses()
+    kop = _rest_stiffness(model)
+    free, m = model.free, model.dof_masses()
     freq = model.loads.sine_frequency
     w = 2 * jnp.pi * (jnp.max(freq, initial=0.0) if dynamic else 0.0)
-    f = jnp.where(free, force, 0.0)
-    r = jnp.where(free, f - m * (phi @ (rmap.mass_inv @ (phi.T @ f))), 0.0)
+    r, _ = _residual(model, rmap, force)
 
     def precond(x):
         return jnp.einsum("sab,sb->sa", jacobi_inv, x.reshape(-1, 3)).reshape(-1)
@@ -197,10 +205,8 @@ def _compliance_factor(model, rmap, force, jacobi_inv, iterations, dynamic):
 def reduced_modes(model: dy.Model, rmap) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(omega [m] rad/s, psi [m, m], |Phi psi_i| [m]): eigenpairs of (Phi^T K Phi, M_q) at rest,
     psi M_q-orthonormal (1/sqrt(kg)), and the Euclidean norm of each mode's displacement field.
-    K Phi from m Jacobian-vector products, 32 at a time (bounded memory for large bases)."""
-    kphi = np.asarray(_stiffness_columns(model, rmap.basis.T)).T
-    kr = np.asarray(rmap.basis).T @ kphi
-    kr = 0.5 * (kr + kr.T)
+    Phi^T K Phi from `rom.reduced_stiffness` (m Jacobian-vector products)."""
+    kr = np.asarray(rom.reduced_stiffness(model, rmap))
     lower_inv = np.linalg.inv(np.linalg.cholesky(np.asarray(rmap.mass)))
     w2, y = np.linalg.eigh(lower_inv @ kr @ lower_inv.T)
     psi = lower_inv.T @ y
@@ -209,12 +215,8 @@ def reduced_modes(model: dy.Model, rmap) -> tuple[np.ndarray, np.ndarray, np.nda
 
 @jax.jit
 def _stiffness_columns(model, columns):
-    """K c (N) for each row c [3N] of columns, K the tangent at rest (`rom.stiffness_operator`)."""
-    from .rom import stiffness_operator
-    cmap = dy.full_map(model)
-    state = dy.initial_state(model, cmap)
-    u, v, _ = dy.force_inputs(model, cmap, state)
-    return jax.lax.map(stiffness_operator(model, state, u, v, model.dt), columns, batch_size=32)
+    """K c (N) for each row c [3N] of columns, K the tangent at rest, 32 at a time (bounded memory)."""
+    return jax.lax.map(_rest_stiffness(model), columns, batch_size=32)
 
 
 def leapfrog_frequency(omega, h):
