@@ -145,36 +145,20 @@ def _lifting_solve(model, state, d, x0, rtol, max_iterations):
     return jnp.where(free, psi, 0.0), residual
 
 
-def full_omega_max(model: dy.Model, state: dy.State, iterations: int = 200, seed: int = 0) -> float:
-    """Largest natural frequency (rad/s) of the full model, by power iteration on M^-1 K."""
-    cmap = dy.full_map(model)
-    u, v, _ = dy.force_inputs(model, cmap, state)
-    kop = stiffness_operator(model, state, u, v, model.dt)
-    m = model.dof_masses()
-    free = model.free
-
-    @jax.jit
-    def iterate(x):
-        def body(x, _):
-            y = kop(x) / m
-            y = jnp.where(free, y, 0.0)
-            return y / jnp.sqrt(jnp.sum(m * y * y)), None
-        x, _ = jax.lax.scan(body, x, None, length=iterations)
-        kx = kop(x)
-        return jnp.sum(x * kx) / jnp.sum(m * x * x)
-
-    x0 = jnp.where(free, jax.random.normal(jax.random.PRNGKey(seed), u.shape), 0.0)
-    return float(jnp.sqrt(jnp.maximum(iterate(x0), 0.0)))
-
-
 def reduced_stiffness(model: dy.Model, rmap: ReducedMap, state: dy.State | None = None):
-    """Phi^T K Phi [m, m] from m Jacobian-vector products of the force (K is never assembled)."""
+    """Phi^T K Phi [m, m] (N/m) from m Jacobian-vector products of the force (K is never assembled)."""
     if state is None:
         state = dy.initial_state(model, rmap)
+    return _reduced_stiffness(model, rmap, state)
+
+
+@jax.jit
+def _reduced_stiffness(model, rmap, state):
+    # One compiled program per shape: linearising outside jit re-traced the force op by op and
+    # recompiled the vmapped tangent at every call (most of a small reduced case's cost).
     u, v, _ = dy.force_inputs(model, rmap, state)
     kop = stiffness_operator(model, state, u, v, model.dt)
-    kphi = jax.jit(jax.vmap(kop, in_axes=1, out_axes=1))(rmap.basis)
-    kr = rmap.basis.T @ kphi
+    kr = rmap.basis.T @ jax.vmap(kop, in_axes=1, out_axes=1)(rmap.basis)
     return 0.5 * (kr + kr.T)
 
 
