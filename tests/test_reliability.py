@@ -42,8 +42,10 @@ def _cli(out, *extra):
 
 def test_sigkill_then_resume_is_bit_identical(tmp_path):
     ref_dir, run_dir = tmp_path / "ref", tmp_path / "run"
-    subprocess.run(_cli(ref_dir), check=True, capture_output=True, timeout=600)
-    env = dict(os.environ, PYTHONUNBUFFERED="1")
+    # The three processes compile the same programs: a shared persistent cache compiles them once.
+    env = dict(os.environ, PYTHONUNBUFFERED="1", JAX_COMPILATION_CACHE_DIR=str(tmp_path / "jax_cache"),
+               JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS="0")
+    subprocess.run(_cli(ref_dir), check=True, capture_output=True, timeout=600, env=env)
     proc = subprocess.Popen(_cli(run_dir), stderr=subprocess.PIPE, env=env)
     seen = b""
     deadline = time.time() + 300
@@ -62,7 +64,7 @@ def test_sigkill_then_resume_is_bit_identical(tmp_path):
     assert (run_dir / "beam_vibration.h5.partial").exists()
     with h5py.File(run_dir / "beam_vibration.h5.partial", "r") as f:
         assert "full_undamped" in f["checkpoints"]
-    subprocess.run(_cli(run_dir, "--resume"), check=True, capture_output=True, timeout=600)
+    subprocess.run(_cli(run_dir, "--resume"), check=True, capture_output=True, timeout=600, env=env)
     a, b = _arrays(ref_dir / "beam_vibration.h5", "full_undamped"), _arrays(run_dir / "beam_vibration.h5", "full_undamped")
     assert a.keys() == b.keys()
     for k in a:
