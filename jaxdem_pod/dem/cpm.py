@@ -1,4 +1,5 @@
-"""YADE's concrete particle model (CPM), the reduced ("public") law of YADE 2023.02a, translations only.
+"""YADE's concrete particle model (CPM), the reduced ("public") law of YADE 2023.02a, with or without
+the spheres' rotations (docs/rotations.md; the CPM has no moment law).
 
 One law, `CpmLaw`, serves every slot (`dem.slots`), bonded or not, so removal and re-creation
 (non-cohesive contacts, damLaw 0) follow one code path; its `permanent` variant is the same
@@ -127,12 +128,14 @@ class CpmLaw:
     prestress: bool = True
 
     def __call__(self, const: ContactConstants, opts: LawOptions, material: CpmMaterial, slots: sl.Slots,
-                 hist: sl.SlotHistory, w: sl.Vec3, dv: sl.Vec3, dt, step, detection_factor=1.0
-                 ) -> tuple[sl.SlotOutputs, sl.SlotHistory]:
+                 hist: sl.SlotHistory, w: sl.Vec3, dv: sl.Vec3, dt, step, detection_factor=1.0,
+                 spin: sl.SlotSpin | None = None) -> tuple[sl.SlotOutputs, sl.SlotHistory]:
         """One step for every slot. w: u_j - u_i, change of the separation since the reference
         configuration (m); dv: v_j - v_i at the half step before this one (m/s); dt (s); step: the
         iteration number (contacts made before `cohesive_threshold_iter` are cohesive, as in
-        YADE); a pair without a live contact becomes one when d <= detection_factor (r_i + r_j)."""
+        YADE); a pair without a live contact becomes one when d <= detection_factor (r_i + r_j).
+        spin: the spheres' rotations (None: translations only); with it the shear strain is also
+        twisted and gets the spin terms, and the outputs carry the torques (docs/rotations.md 2)."""
         sep = tuple(slots.sep0[c] + w[c] for c in range(3))
         d = jnp.sqrt(sl.dot3(sep, sep))
         inv_d = 1.0 / d
@@ -159,9 +162,19 @@ class CpmLaw:
         ct = sl.cross3(h.eps_t, sl.cross3(h.n_prev, n))
         alpha = slots.r_sum * inv_d
         rel = tuple(alpha * dv[c] for c in range(3))
+        if spin is not None:
+            # Ig2_Sphere_Sphere_ScGeom's surface velocities: -(r_i w_i + r_j w_j) x n, not scaled by alpha.
+            sxn = sl.cross3(spin.surface, n)
+            rel = tuple(rel[c] - sxn[c] for c in range(3))
         rn = sl.dot3(n, rel)
         dt_over_l0 = dt / l0
-        eps_t = tuple(h.eps_t[c] - ct[c] + dt_over_l0 * (rel[c] - rn * n[c]) for c in range(3))
+        rotated = tuple(h.eps_t[c] - ct[c] for c in range(3))
+        if spin is not None:
+            # ScGeom::rotate's second half: first-order twist by the mean spin about the OLD normal.
+            phi = 0.5 * dt * sl.dot3(h.n_prev, spin.twist)
+            cw = sl.cross3(rotated, tuple(phi * c for c in h.n_prev))
+            rotated = tuple(rotated[c] - cw[c] for c in range(3))
+        eps_t = tuple(rotated[c] + dt_over_l0 * (rel[c] - rn * n[c]) for c in range(3))
 
         E, G = const.young, const.shear
         if self.prestress:
@@ -201,12 +214,19 @@ class CpmLaw:
             sigma_n = sigma_n - const.prestress
 
         force = tuple(slots.area * (sigma_n * n[c] + sigma_t[c]) for c in range(3))
+        torque = None
+        if spin is not None:
+            # The force acts at the middle of the overlap (or gap): arms r - pen / 2 along n, both
+            # torques with the same sign; the normal force has none.
+            moment = sl.cross3(n, tuple(slots.area * c for c in sigma_t))
+            half_pen = 0.5 * (slots.r_sum - d)
+            torque = tuple(tuple((r - half_pen) * c for c in moment) for r in (spin.r_i, spin.r_j))
         new = sl.SlotHistory(active=h.active, cohesive=h.cohesive, l0=l0, w0=h.w0, n_prev=n, eps_t=eps_t,
                           eps_t_pl=eps_t_pl, kappa=kappa, eps_n_pl=eps_n_pl)
         if self.permanent:
             none = jnp.zeros_like(h.active)
             return sl.SlotOutputs(force=force, eps_n=eps_n, sigma_n=sigma_n, sigma_t=sigma_t, omega=omega,
-                               active=h.active, removed=none, created=none), new
+                               active=h.active, removed=none, created=none, torque=torque), new
         removed = h.active & (eps_n > 0) & (~h.cohesive | (omega > opts.omega_threshold))
         active = h.active & ~removed
         keep = lambda a, empty: jnp.where(active, a, empty)  # noqa: E731
@@ -215,7 +235,8 @@ class CpmLaw:
                           n_prev=keep3(n, 0.0), eps_t=keep3(eps_t, 0.0), eps_t_pl=keep3(eps_t_pl, 0.0),
                           kappa=keep(kappa, 0.0), eps_n_pl=keep(eps_n_pl, 0.0))
         out = sl.SlotOutputs(force=keep3(force, 0.0), eps_n=eps_n, sigma_n=sigma_n, sigma_t=sigma_t, omega=omega,
-                          active=active, removed=removed, created=created)
+                          active=active, removed=removed, created=created,
+                          torque=None if torque is None else tuple(keep3(t, 0.0) for t in torque))
         return out, new
 
 

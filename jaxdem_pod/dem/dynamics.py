@@ -23,6 +23,7 @@ import numpy as np
 from ..pytree import pytree_dataclass, static_field
 from . import cpm
 from . import slots as sl
+from .forces import contact_constants, internal_force
 from .loads import PrescribedMotion
 from .driver import ChunkedRun, ChunkInfo, Recording, SimulationBlowUp, drive, signature
 
@@ -38,7 +39,8 @@ class Model:
     """Full-order DEM model. x0 [N, 3] (m), volumes [N] (m^3), dt the base time step (s),
     damping the YADE local-damping coefficient lambda (paper Eq. 23); law: the Law2 options;
     bond_law: the CPM law the bonds run (`cpm.select_law`, chosen once on the host; late contacts
-    always run the general law)."""
+    always run the general law); rotations: 6 DOFs per sphere, the rotations scaled by the radius
+    (`dem.forces`), loads and DOF vectors [6N]."""
 
     x0: jax.Array
     radii: jax.Array
@@ -51,6 +53,7 @@ class Model:
     dt: float
     damping: float
     bond_law: cpm.CpmLaw = static_field(default=cpm.CpmLaw())
+    rotations: bool = static_field(default=False)
 
     @property
     def n_spheres(self) -> int:
@@ -61,8 +64,12 @@ class Model:
         return ~self.loads.prescribed
 
     def dof_masses(self):
-        """Mass of each DOF [3N] (kg): rho (4/3) pi r^3, repeated over the three axes."""
-        return jnp.repeat(self.material.density * self.volumes, 3)
+        """Mass of each DOF [3N] (kg): rho (4/3) pi r^3, repeated over the three axes; with rotations
+        [6N], then I / r^2 = (2/5) m for the rotations r theta."""
+        m = self.material.density * self.volumes
+        if not self.rotations:
+            return jnp.repeat(m, 3)
+        return jnp.concatenate([jnp.repeat(m, 3), jnp.repeat(0.4 * m, 3)])
 
 
 @pytree_dataclass
@@ -180,46 +187,6 @@ def make_recorder(n_spheres: int, probes=(), groups=(), field_stride: int = 10, 
                     sphere_damage=sphere_damage, slot_forces=slot_forces)
 
 
-def contact_constants(model: Model) -> cpm.ContactConstants:
-    return cpm.mix_materials(model.material)
-
-
-def internal_force(model: Model, u, v, dt, bonds: sl.SlotHistory, contacts: sl.SlotHistory, step):
-    """Bond and contact forces on every sphere, flattened [3N] (N), the updated histories and the
-    law outputs (bonds, contacts). u: displacements [3N] (m) at this step; v: velocities [3N] (m/s)
-    of the half step before it. Bonds run `model.bond_law`, late contacts the general law (skipped
-    while every contact slot is padding). Forces: +F on i, -F on j (cpm-law 4.14)."""
-    n = model.n_spheres
-    const = contact_constants(model)
-    # One row gather of (u, v) per slot end: XLA:CPU gathers rows far faster than 12 scalar
-    # gathers, and the barrier keeps it from re-evaluating the prescribed motion inside them.
-    uv = jax.lax.optimization_barrier(jnp.concatenate([u.reshape(n, 3), v.reshape(n, 3)], axis=1))
-
-    def law_on(law, slots, hist):
-        d = uv[slots.j] - uv[slots.i]
-        w, dv = tuple(d[:, c] for c in range(3)), tuple(d[:, 3 + c] for c in range(3))
-        return law(const, model.law, model.material, slots, hist, w, dv, dt, step)
-
-    out_b, bonds = law_on(model.bond_law, model.bonds, bonds)
-    parts = [(model.bonds, out_b.force)]
-    if model.contacts.live:
-        out_c, contacts = law_on(cpm.CpmLaw(cap=model.bond_law.cap, xi=model.bond_law.xi,
-                                            prestress=model.bond_law.prestress), model.contacts, contacts)
-        parts.append((model.contacts, out_c.force))
-    else:
-        out_c = _inert_outputs(model.contacts)
-    idx = jnp.concatenate([jnp.concatenate([s.i, s.j]) for s, _ in parts])
-    val = jnp.concatenate([jnp.concatenate([f, -f]) for f in (sl.stack3(f) for _, f in parts)])
-    return jax.ops.segment_sum(val, idx, num_segments=n).reshape(-1), bonds, contacts, (out_b, out_c)
-
-
-def _inert_outputs(slots: sl.Slots) -> sl.SlotOutputs:
-    z = jnp.zeros(slots.size)
-    f = jnp.zeros(slots.size, bool)
-    return sl.SlotOutputs(force=(z, z, z), eps_n=z, sigma_n=z, sigma_t=(z, z, z), omega=jnp.ones(slots.size),
-                           active=f, removed=f, created=f)
-
-
 def local_damping(a, qdot, dt, damping):
     """YADE's non-viscous damping per component (paper Eq. 23, cpm-law 8): the acceleration is
     scaled by (1 - lambda sign(a (v + dt a / 2))) with the on-step velocity estimate."""
@@ -283,10 +250,12 @@ def leapfrog_step(model: Model, cmap, recorder: Recorder, k: int, state: State):
         "probe_velocity": jnp.where(free[rows], cmap.rows(on_step, rows), vp_on[rows]),
         "probe_acceleration": jnp.where(free[rows], cmap.rows(a, rows), ap[rows]),
         "kinetic_energy": ke,
-        "group_force": recorder.groups @ f.reshape(-1, 3),
+        "group_force": recorder.groups @ f[:3 * model.n_spheres].reshape(-1, 3),
         "damage": jnp.stack([jnp.mean(out_b.omega), jnp.max(out_b.omega),
                              jnp.sum(out_c.active).astype(jnp.float64)]),
     }
+    if model.rotations:
+        rec.update(_rotation_records(model, cmap, rows, on_step, vp_on))
     if recorder.slot_forces:
         rec["slot_forces"] = jnp.concatenate([sl.stack3(out_b.force), sl.stack3(out_c.force)])
     if recorder.energy:
@@ -294,6 +263,17 @@ def leapfrog_step(model: Model, cmap, recorder: Recorder, k: int, state: State):
         rec["bond_energy"] = (jnp.sum(cpm.elastic_energy(const, model.bonds, bonds, out_b))
                               + jnp.sum(cpm.elastic_energy(const, model.contacts, contacts, out_c)))
     return State(q=q, qdot=qdot, bonds=bonds, contacts=contacts, n=state.n + k), rec
+
+
+def _rotation_records(model: Model, cmap, rows, on_step, vp_on) -> dict:
+    """Probe angular velocity omega [P, 3] (rad/s) and rotational kinetic energy 1/2 sum I |omega|^2
+    (J, prescribed spins included) on the step."""
+    n3, free = 3 * model.n_spheres, model.free
+    rot = rows + n3
+    omega = jnp.where(free[rot], cmap.rows(on_step, rot), vp_on[rot]) / model.radii[rows // 3]
+    v = jnp.where(free, cmap.velocity(on_step), vp_on)[n3:]
+    return {"probe_angular_velocity": omega,
+            "rotational_kinetic_energy": 0.5 * jnp.sum(model.dof_masses()[n3:] * v * v)}
 
 
 def run_chunk(model: Model, cmap, recorder: Recorder, k: int, n_blocks: int, block: int, state: State):
@@ -352,12 +332,17 @@ def kinetic_energy_limit(model: Model, growth: float) -> float | None:
     return growth * 0.5 * mass * speed ** 2
 
 
-def culprit(cmap, state: State) -> str:
-    """The first non-finite (else the fastest) coordinate of a state, as text (host side)."""
+def culprit(cmap, state: State, n_spheres: int | None = None) -> str:
+    """The first non-finite (else the fastest) coordinate of a state, as text (host side); with
+    n_spheres, coordinates past 3 n_spheres are rotations."""
     qdot = np.asarray(state.qdot)
     bad = ~np.isfinite(np.asarray(state.q)) | ~np.isfinite(qdot)
     idx = int(np.flatnonzero(bad)[0]) if bad.any() else int(np.argmax(np.abs(np.nan_to_num(qdot, nan=np.inf))))
-    return f"sphere {idx // 3} (axis {'xyz'[idx % 3]})" if isinstance(cmap, FullMap) else f"mode {idx}"
+    if not isinstance(cmap, FullMap):
+        return f"mode {idx}"
+    n3 = qdot.size if n_spheres is None else 3 * n_spheres
+    return (f"sphere {idx // 3} (axis {'xyz'[idx % 3]})" if idx < n3 else
+            f"sphere {(idx - n3) // 3} (rotation about {'xyz'[idx % 3]})")
 
 
 class _Single(ChunkedRun):
@@ -380,7 +365,7 @@ class _Single(ChunkedRun):
         return compiled(self.model, self.cmap, self.recorder, state)
 
     def culprit(self, i, state):
-        return culprit(self.cmap, state)
+        return culprit(self.cmap, state, self.model.n_spheres)
 
 
 def simulate(model: Model, cmap, state: State, n_steps: int, recorder: Recorder, *, k: int = 1,

@@ -38,6 +38,20 @@ class PrescribedMotion:
         return float(1.0 / f.max()) if f.size and f.max() > 0 else float("inf")
 
 
+def with_rotations(motion: PrescribedMotion) -> PrescribedMotion:
+    """The translation-only `motion` [3N] on the 6N DOFs of a model with rotations (translations,
+    then r theta; `dem.forces`): a sphere whose three translations are all prescribed has its
+    rotations held too (YADE's blockedDOFs 'xyzXYZ'), every other sphere rotates freely (YADE's
+    UniaxialStrainer blocks only the axial DOF of its end spheres). Host side."""
+    prescribed = np.asarray(motion.prescribed)
+    held = np.repeat(prescribed.reshape(-1, 3).all(axis=1), 3)
+    zeros = lambda a: jnp.concatenate([a, jnp.zeros(a.shape[:-1] + (held.size,), a.dtype)], axis=-1)  # noqa: E731
+    return PrescribedMotion(prescribed=jnp.asarray(np.concatenate([prescribed, held])),
+                            sine_amplitude=zeros(jnp.asarray(motion.sine_amplitude)),
+                            sine_frequency=motion.sine_frequency, velocity=zeros(jnp.asarray(motion.velocity)),
+                            sine_ramp=motion.sine_ramp)
+
+
 def ramp_envelope(t, tau):
     """0.5 (1 - cos(pi t / tau)) for 0 <= t < tau, 1 after (and for tau = 0); differentiable in t and tau."""
     ramping = (tau > 0) & (t < tau)

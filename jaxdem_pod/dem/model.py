@@ -9,7 +9,7 @@ from ..pytree import replace
 from . import contacts as _contacts
 from . import cpm
 from .dynamics import Model, State
-from .loads import PrescribedMotion
+from .loads import PrescribedMotion, with_rotations
 from .specimen import Specimen, check_no_coincident
 
 
@@ -41,9 +41,13 @@ def validate_material(material: cpm.CpmMaterial) -> None:
 def build_model(specimen: Specimen, material: cpm.CpmMaterial, loads: PrescribedMotion, dt: float, *,
                 damping: float = 0.0, law: cpm.LawOptions | None = None, int_radius: float = 1.5,
                 skin: float | None = None, contact_capacity: int | None = None,
-                check_time_step: bool = True, permanent_bonds: bool = True) -> tuple[Model, "ContactManager"]:
+                check_time_step: bool = True, permanent_bonds: bool = True,
+                rotations: bool = False) -> tuple[Model, "ContactManager"]:
     """Bonds at t = 0 for pairs within int_radius (r_i + r_j), late-contact candidates within
     skin (m, default one sphere radius) of touching, and checks of every input.
+
+    rotations: the spheres rotate (YADE's default; docs/rotations.md). `loads` may then be given
+    on 6N DOFs, or on 3N (`loads.with_rotations` extends them: fully prescribed spheres are held).
 
     The bonds run the permanent-bond law when they cannot break (`cpm.select_law`; the same
     arithmetic without creation and removal) unless permanent_bonds is False.
@@ -61,8 +65,10 @@ def build_model(specimen: Specimen, material: cpm.CpmMaterial, loads: Prescribed
                          f"use dt <= {dt_p:.4e} s (YADE's examples use 0.8 of it)")
     if not (0.0 <= damping < 1.0):
         raise ValueError(f"damping: must be in [0, 1) (got {damping!r})")
-    if loads.prescribed.shape != (3 * specimen.n_spheres,):
-        raise ValueError("loads: built for a different number of spheres")
+    if rotations and loads.prescribed.shape == (3 * specimen.n_spheres,):
+        loads = with_rotations(loads)
+    if loads.prescribed.shape != ((6 if rotations else 3) * specimen.n_spheres,):
+        raise ValueError("loads: built for a different number of spheres (or DOFs per sphere)")
     check_no_coincident(specimen)
     bonds = _contacts.bond_slots(specimen, int_radius)
     bonded = np.stack([np.asarray(bonds.i), np.asarray(bonds.j)], axis=1)
@@ -74,6 +80,7 @@ def build_model(specimen: Specimen, material: cpm.CpmMaterial, loads: Prescribed
         material=material, law=law, bonds=bonds,
         contacts=_contacts.candidate_slots(specimen, cand), loads=loads, dt=dt, damping=float(damping),
         bond_law=cpm.select_law(material, law, cpm.mix_materials(material), permanent=permanent_bonds),
+        rotations=bool(rotations),
     )
     return model, ContactManager(specimen=specimen, bonded=bonded, candidates=cand)
 
@@ -97,7 +104,7 @@ class ContactManager:
 
     def before_chunk(self, model: Model, cmap, state: State) -> tuple[Model, State]:
         u = np.where(np.asarray(model.free), np.asarray(cmap.displacement(state.q)),
-                     np.asarray(model.loads.displacement(float(state.n) * float(model.dt))))
+                     np.asarray(model.loads.displacement(float(state.n) * float(model.dt))))[:3 * model.n_spheres]
         if not self.candidates.needs_rebuild(u):
             return model, state
         new = _contacts.find_candidates(self.specimen, u, self.bonded, self.candidates.skin,

@@ -23,6 +23,9 @@ class Recording:
     field_steps: np.ndarray  # [F]
     sphere_damage: np.ndarray | None = None  # [F, N] mean bond damage per sphere at the field frames
     slot_forces: np.ndarray | None = None  # [n, S, 3] N: force on sphere i of every slot (bonds, then contacts)
+    # With rotations (fields are then [F, 6N]: u, then r theta, m):
+    probe_angular_velocity: np.ndarray | None = None  # [n, P, 3] rad/s
+    rotational_kinetic_energy: np.ndarray | None = None  # [n] J, included in kinetic_energy
 
     FRAME_FIELDS = ("fields", "field_steps", "sphere_damage")
 
@@ -53,7 +56,8 @@ class Recording:
             kinetic_energy=recs["kinetic_energy"], group_force=recs["group_force"], damage=recs["damage"],
             bond_energy=recs.get("bond_energy"), fields=np.asarray(fields),
             field_steps=n_first + k * block * np.arange(n_blocks), sphere_damage=recs.get("sphere_damage_frames"),
-            slot_forces=recs.get("slot_forces"),
+            slot_forces=recs.get("slot_forces"), probe_angular_velocity=recs.get("probe_angular_velocity"),
+            rotational_kinetic_energy=recs.get("rotational_kinetic_energy"),
         )
 
     @staticmethod
