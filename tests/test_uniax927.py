@@ -77,7 +77,7 @@ def strain_rate_from(curves, mode) -> float:
     return float(f"{rate:.6g}")
 
 
-def _simulate(packing, curves, mode):
+def _simulate(packing, curves, mode, *, rotations=False, steps=None):
     s = np.array(packing["spheres"])
     spec = sp.Specimen(positions=s[:, :3], radii=s[:, 3])
     neg, pos = np.array(packing["negIds"]), np.array(packing["posIds"])
@@ -91,13 +91,13 @@ def _simulate(packing, curves, mode):
     speed = 0.5 * rate * l0_s
     loads = (ld.LoadBuilder(spec.n_spheres).constant_velocity(neg, (0.0, 0.0, -speed), axes=(axis,))
              .constant_velocity(pos, (0.0, 0.0, speed), axes=(axis,)).build())
-    model, cm = md.build_model(spec, material, loads, dt, damping=0.4, int_radius=1.5)
+    model, cm = md.build_model(spec, material, loads, dt, damping=0.4, int_radius=1.5, rotations=rotations)
     cmap = dy.full_map(model)
-    qdot0 = np.zeros((spec.n_spheres, 3))
-    qdot0[:, axis] = -speed + (z - z[neg[0]]) / l0_s * 2 * speed  # setSpeeds (boundary entries unused)
+    qdot0 = np.zeros(((2 if rotations else 1) * spec.n_spheres, 3))
+    qdot0[:spec.n_spheres, axis] = -speed + (z - z[neg[0]]) / l0_s * 2 * speed  # setSpeeds (boundary entries unused)
     rec = dy.make_recorder(spec.n_spheres, [neg[0], pos[0]], [neg, pos], field_stride=100, energy=False)
-    _, r, _ = dy.simulate(model, cmap, dy.initial_state(model, cmap, qdot0=qdot0.ravel()), RUN_STEPS[mode], rec,
-                          chunk=CHUNK, contact_manager=cm)
+    _, r, _ = dy.simulate(model, cmap, dy.initial_state(model, cmap, qdot0=qdot0.ravel()),
+                          steps or RUN_STEPS[mode], rec, chunk=CHUNK, contact_manager=cm)
     stress = (r.group_force[:, 0, axis] - r.group_force[:, 1, axis]) / (2 * area)  # tension positive
     # Strain after our step m (reference particles' centres), i.e. YADE's strain row m + 1.
     u_end = r.probe_displacement[:, :, axis]
