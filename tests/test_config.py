@@ -27,6 +27,8 @@ FILES = {
     "plate_density_sweep_elastic": dict(experiment="plate_density_sweep"),
     "uniaxial_tension": dict(experiment="uniaxial", uniaxial_mode="tension"),
     "uniaxial_compression": dict(experiment="uniaxial", uniaxial_mode="compression"),
+    "uniaxial_tension_rotations": dict(experiment="uniaxial", uniaxial_mode="tension"),
+    "uniaxial_compression_rotations": dict(experiment="uniaxial", uniaxial_mode="compression"),
     "calibrate_beam": dict(experiment="calibrate"),
 }
 

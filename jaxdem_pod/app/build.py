@@ -73,7 +73,7 @@ def build_setup(config: ExperimentConfig, density: float | None = None, damping:
     model, contacts = md.build_model(
         specimen, material_of(config, density), loads, config.time.dt,
         damping=config.damping.run if damping is None else damping, law=law_of(config),
-        int_radius=config.material.int_radius,
+        int_radius=config.material.int_radius, rotations=config.model.rotations,
     )
     probe = sp.nearest_sphere(specimen, config.probe.point)
     return Setup(config=config, specimen=specimen, model=model, contacts=contacts, probe=probe,

@@ -96,7 +96,8 @@ DOCS_INTRO = """\
 
 An experiment is one TOML file. `experiments/` holds the paper's five setups, and two variants in
 the paper's regime (`*_elastic`: no bond damage, smooth start; their headers say what differs and
-why), with every key written out and commented; loading any of them gives exactly the defaults
+why), and Application 3 with the spheres rotating (`*_rotations`: `[model] rotations = true`, YADE's
+default), with every key written out and commented; loading any of them gives exactly the defaults
 below, which are the setups of `shared/reference/experiments.md`.
 
 {files}

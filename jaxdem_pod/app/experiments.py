@@ -34,13 +34,22 @@ def case_result(rec: dy.Recording, timings: dict, *, probe: int = 0, stress=None
     """A results-file case from a recording (probe `probe` of the recorder's probes)."""
     n_frames = rec.fields.shape[0]
     extra, units = dict(extra or {}), dict(units or {})
+    fields = rec.fields
+    if rec.probe_angular_velocity is not None:
+        # With rotations the fields are [u; r theta]: the displacements stay `fields`.
+        half = fields.shape[1] // 2
+        fields, extra["rotation_fields"] = fields[:, :half], fields[:, half:].reshape(n_frames, -1, 3)
+        extra["probe_angular_velocity"] = rec.probe_angular_velocity[:, probe]
+        extra["rotational_kinetic_energy"] = rec.rotational_kinetic_energy
+        units.update({"extra/rotation_fields": "m (radius times rotation angle)",
+                      "extra/probe_angular_velocity": "rad/s", "extra/rotational_kinetic_energy": "J"})
     if rec.sphere_damage is not None:
         extra["damage_fields"] = rec.sphere_damage
         units["extra/damage_fields"] = "1"
     return io.CaseResult(
         time=rec.time, probe_displacement=rec.probe_displacement[:, probe],
         probe_velocity=rec.probe_velocity[:, probe], probe_acceleration=rec.probe_acceleration[:, probe],
-        kinetic_energy=rec.kinetic_energy, fields=rec.fields.reshape(n_frames, -1, 3),
+        kinetic_energy=rec.kinetic_energy, fields=fields.reshape(n_frames, -1, 3),
         field_steps=rec.field_steps, stress=stress, strain=strain, modes=modes, pod_values=pod_values,
         dt=dt, error_estimate=error_estimate, extra=extra, units=units, attrs=attrs or {},
         wall_time_s=float(timings.get("wall_time_s", 0.0)), compile_time_s=float(timings.get("compile_time_s", 0.0)),

@@ -62,8 +62,9 @@ class SpecimenConfig:
         return Path(self.packing)
 
 
-@table("material", "CPM material (YADE's concrete particle model, translations only).",
-       notes="YADE's CPM (reduced public law, translations only; see `shared/reference/cpm-law.md`). The defaults "
+@table("material", "CPM material (YADE's concrete particle model).",
+       notes="YADE's CPM (reduced public law; see `shared/reference/cpm-law.md`, and docs/rotations.md with "
+             "`[model] rotations = true`). The defaults "
              "are those of `dem.cpm.CpmMaterial` and `dem.cpm.LawOptions`. Checked: `rel_ductility > 1` when "
              "`dam_law = 0` (linear softening).")
 class MaterialConfig:
@@ -203,6 +204,18 @@ class HyperReductionConfig:
     modes: int = key(10, integer(1), "-", "force modes of the hyper-reduction")
 
 
-COMMON = (SpecimenConfig, MaterialConfig, SUPPORTS, LoadConfig, TimeConfig, ProbeConfig, DampingConfig,
-          OutputConfig, RunConfig)
+@table("model", "Degrees of freedom of the spheres.",
+       notes="`rotations = true`: 6 DOFs per sphere, as YADE runs the CPM by default (docs/rotations.md): angular "
+             "velocities with the inertia 2/5 m r^2 and the same local damping, the spin terms and the twist in "
+             "the shear strain, torques of the shear force at the contact point. Fully prescribed spheres (supports, "
+             "the driven group) have their rotations held. The rotations are carried as r theta (m), so that "
+             "snapshots, bases and reduced coordinates weigh them like displacements; only the full-order runs "
+             "are checked against YADE with rotations (the reduced cases run, unverified).")
+class ModelConfig:
+    rotations: bool = key(False, boolean(), "-", "the spheres rotate (YADE's default); false = translations only "
+                                                 "(the paper's model)")
+
+
+COMMON = (SpecimenConfig, MaterialConfig, ModelConfig, SUPPORTS, LoadConfig, TimeConfig, ProbeConfig,
+          DampingConfig, OutputConfig, RunConfig)
 

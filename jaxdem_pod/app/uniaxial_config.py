@@ -4,7 +4,7 @@
 from __future__ import annotations
 
 from .schema import ConfigError, Experiment, Variant, boolean, choice, fmt, int_list, integer, key, number, table
-from .sections import COMMON, SPHERE_DIAMETER, GroupConfig, LoadConfig, TimeConfig
+from .sections import COMMON, SPHERE_DIAMETER, GroupConfig, LoadConfig, ModelConfig, TimeConfig
 
 
 @table("uniaxial", "Uniaxial test: the loaded end y = +length/2 moves rigidly along y (x, z held);\n"
@@ -80,17 +80,34 @@ _HEADER = """\
 # Every key is written out; docs/configs.md documents them.
 """
 
+_ROTATIONS_HEADER = """\
+# Application 3 with rotations: uniaxial {mode} as in uniaxial_{mode}.toml, with the spheres
+# rotating ([model] rotations = true, YADE's default; docs/rotations.md), {steps}.
+# No [load] section: the load is derived from [uniaxial] (the face y = +length/2 moves at
+# {sign}strain_rate * length along y, x and z held; the end spheres do not rotate).
+# Every key is written out; docs/configs.md documents them.
+"""
+_TENSION = {"uniaxial": UniaxialConfig("tension", 0.15, 0.4, 0.02241),
+            "adaptive": AdaptiveConfig(cycle_steps=(1100, 550, 330), modes=20),
+            "time": TimeConfig(dt=7.545e-7, steps=3300, chunk=200)}
+_COMPRESSION = {"uniaxial": UniaxialConfig("compression", 0.5, 0.4, 0.02241),
+                "adaptive": AdaptiveConfig(cycle_steps=(700, 500, 350), modes=32),
+                "time": TimeConfig(dt=7.545e-7, steps=3500, chunk=200)}
+
 EXPERIMENT = Experiment(
     "uniaxial", "jaxdem_pod.app.uniaxial",
     tuple(s for s in COMMON if s is not LoadConfig) + (UniaxialConfig, AdaptiveConfig),
-    {"tension": Variant("uniaxial_tension", _HEADER.format(mode="tension", sign="+"), {
-        "uniaxial": UniaxialConfig("tension", 0.15, 0.4, 0.02241),
-        "adaptive": AdaptiveConfig(cycle_steps=(1100, 550, 330), modes=20),
-        "time": TimeConfig(dt=7.545e-7, steps=3300, chunk=200)}),
-     "compression": Variant("uniaxial_compression", _HEADER.format(mode="compression", sign="-"), {
-         "uniaxial": UniaxialConfig("compression", 0.5, 0.4, 0.02241),
-         "adaptive": AdaptiveConfig(cycle_steps=(700, 500, 350), modes=32),
-         "time": TimeConfig(dt=7.545e-7, steps=3500, chunk=200)})},
+    {"tension": Variant("uniaxial_tension", _HEADER.format(mode="tension", sign="+"), _TENSION),
+     "compression": Variant("uniaxial_compression", _HEADER.format(mode="compression", sign="-"), _COMPRESSION),
+     "tension/rotations": Variant("uniaxial_tension_rotations", _ROTATIONS_HEADER.format(
+         mode="tension", sign="+", steps="3300 steps as without rotations\n# (YADE's run of this set-up peaks at "
+                                         "step 1541 and has fallen by 91 % at step 3300)"),
+         {**_TENSION, "model": ModelConfig(rotations=True)}),
+     "compression/rotations": Variant("uniaxial_compression_rotations", _ROTATIONS_HEADER.format(
+         mode="compression", sign="-", steps="4000 steps\n# (the paper's 3500 end at YADE's peak, step 3479; by "
+                                             "step 4000 YADE's stress has fallen by 66 %)"),
+         {**_COMPRESSION, "model": ModelConfig(rotations=True),
+          "time": TimeConfig(dt=7.545e-7, steps=4000, chunk=200)})},
     selector=("uniaxial", "mode"),
     derived={"load": ("[uniaxial]", uniaxial_load)},
 )

@@ -39,7 +39,9 @@ class Experiment:
     sections: :func:`~.fields.table` classes and :class:`~.fields.ArrayOf` declarations, in
         file order. variants: keyed by the value of ``selector`` = (section, key), which picks
         the defaults of the whole config; without a selector the config's ``name`` picks them
-        (the variant whose stem it is, else the first: a "named variant").
+        (the variant whose stem it is, else the first: a "named variant"). With a selector, a
+        key "<value>/<suffix>" is a further variant of that value, picked when the config's name
+        is its stem (e.g. uniaxial_compression_rotations).
     derived: attribute -> (what it derives from, function of the {section: value} dict), for
         config attributes that are not TOML sections. checks: functions of the whole config
         that raise ConfigError. runner: the module with ``case_names(config)`` and ``run(ctx)``.
@@ -77,12 +79,24 @@ class Experiment:
         sec, key = self.selector
         try:
             tbl = table_of(sec, raw.get(sec, {}))
-            return self.variants[self.selector_field().type.parse(f"{sec}.{key}", tbl[key], {}, None)] \
-                if key in tbl else first
+            if key not in tbl:
+                return first
+            return self.selected_variant(self.selector_field().type.parse(f"{sec}.{key}", tbl[key], {}, None),
+                                         raw.get("name", default_name))
         except ConfigError:
             if strict:
                 raise
             return first
+
+    def selected_variant(self, value: Any, name: Any) -> Variant:
+        """The variant of selector value ``value``: its "<value>/<suffix>" variant whose stem is
+        ``name`` if there is one, else the plain one."""
+        return next((v for k, v in self.variants.items() if k.split("/")[0] == value and v.stem == name),
+                    self.variants[value])
+
+    def selector_value(self, variant_key: str) -> str:
+        """The selector value of a variant key ("<value>" or "<value>/<suffix>")."""
+        return variant_key.split("/")[0]
 
     def named_variant(self, name: Any) -> Variant:
         """The variant whose stem is ``name``, else the first."""
@@ -156,7 +170,8 @@ class Schema:
         variant = exp.named_variant(name) if exp.selector is None else next(iter(exp.variants.values()))
         if exp.selector is not None and f"{exp.selector[0]}_{exp.selector[1]}" in selector:
             value = selector.pop(f"{exp.selector[0]}_{exp.selector[1]}")
-            variant = exp.variants[exp.selector_field().type.parse(".".join(exp.selector), value, {}, None)]
+            variant = exp.selected_variant(exp.selector_field().type.parse(".".join(exp.selector), value, {}, None),
+                                           name)
         if selector:
             raise TypeError(f"default(): experiment {experiment!r} has no variant keyword {next(iter(selector))!r}")
         values = {s.name: exp.default_of(variant, s) for s in exp.sections}

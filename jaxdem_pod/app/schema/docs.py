@@ -138,7 +138,8 @@ def configs_md(schema: Schema, intro: str) -> str:
     """docs/configs.md: ``intro`` (Markdown; ``{files}`` is replaced by the table of shipped
     files), then every section's keys."""
     files = [[f"`experiments/{v.stem}.toml`",
-              f"`{e.name}`" + (f" (`{e.selector[0]}.{e.selector[1]} = \"{k}\"`)" if e.selector else
+              f"`{e.name}`" + (f" (`{e.selector[0]}.{e.selector[1]} = \"{e.selector_value(k)}\"`"
+                               + (f", `name = \"{v.stem}\"`)" if "/" in k else ")") if e.selector else
                                f" (`name = \"{v.stem}\"`)" if len(e.variants) > 1 else ""),
               _first_sentence(v.header)]
              for e in schema.experiments.values() for k, v in e.variants.items()]
@@ -161,7 +162,8 @@ def generated_files(schema: Schema, root: Path, intro: str) -> dict[Path, str]:
     out = {root / "docs" / "configs.md": configs_md(schema, intro)}
     for e in schema.experiments.values():
         for k, v in e.variants.items():
-            cfg = schema.default(e.name, name=v.stem, **({f"{e.selector[0]}_{e.selector[1]}": k} if e.selector else {}))
+            cfg = schema.default(e.name, name=v.stem,
+                                 **({f"{e.selector[0]}_{e.selector[1]}": e.selector_value(k)} if e.selector else {}))
             out[root / "experiments" / f"{v.stem}.toml"] = commented_toml(schema, cfg, v.header)
     return out
 
