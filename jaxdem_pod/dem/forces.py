@@ -63,9 +63,10 @@ def internal_force(model, u, v, dt, bonds: sl.SlotHistory, contacts: sl.SlotHist
     if not rotations:
         val = jnp.concatenate([jnp.concatenate([f, -f]) for f in (sl.stack3(o.force) for _, o in parts)])
         return jax.ops.segment_sum(val, idx, num_segments=n).reshape(-1), bonds, contacts, (out_b, out_c)
+    # The barrier keeps XLA from recomputing the law inside each column of the scatter's operand.
     val = jnp.concatenate([jnp.concatenate([jnp.concatenate([f, -f]), jnp.concatenate([ti, tj])], axis=1)
-                           for f, ti, tj in ((sl.stack3(o.force), sl.stack3(o.torque[0]), sl.stack3(o.torque[1]))
-                                             for _, o in parts)])
+                           for f, ti, tj in jax.lax.optimization_barrier(
+                               [(sl.stack3(o.force), sl.stack3(o.torque[0]), sl.stack3(o.torque[1])) for _, o in parts])])
     total = jax.ops.segment_sum(val, idx, num_segments=n)
     f = jnp.concatenate([total[:, :3].reshape(-1), (total[:, 3:] / model.radii[:, None]).reshape(-1)])
     return f, bonds, contacts, (out_b, out_c)
