@@ -151,3 +151,18 @@ def test_masses_and_inertia_are_yades():
     np.testing.assert_allclose(m[[0, 3]], data["mass"], rtol=1e-14)
     r = np.asarray(model.radii)
     np.testing.assert_allclose(m[[6, 9]] * r ** 2, data["inertia"], rtol=1e-14)
+
+
+def test_with_rotations_holds_only_fully_prescribed_spheres():
+    """YADE's blockedDOFs: the beam's supports and driven face ('xyzXYZ') do not rotate, uniax's end
+    spheres (axial DOF only) do; the prescribed translations are unchanged."""
+    from jaxdem_pod.dem import loads as ld
+    motion = (ld.LoadBuilder(4).fix([0]).constant_velocity([1], (0.0, 0.2, 0.0))
+              .constant_velocity([2], (0.0, 0.0, 0.1), axes=(2,)).build())
+    ext = ld.with_rotations(motion)
+    pres = np.asarray(ext.prescribed).reshape(2, 4, 3)
+    np.testing.assert_array_equal(pres[0], np.asarray(motion.prescribed).reshape(4, 3))
+    np.testing.assert_array_equal(pres[1].all(axis=1), [True, True, False, False])
+    assert not pres[1, 2:].any()
+    np.testing.assert_array_equal(np.asarray(ext.displacement(0.3))[:12], np.asarray(motion.displacement(0.3)))
+    assert not np.any(np.asarray(ext.displacement(0.3))[12:])
