@@ -129,7 +129,7 @@ def _batched_fn(treedefs, axes_key, k: int, n_blocks: int, block: int):
     def member(model, cmap, recorder, state):
         state, fields, recs = dy.run_chunk(model, cmap, recorder, k, n_blocks, block, state)
         u = jnp.where(model.free, cmap.displacement(state.q), model.loads.displacement(state.n * model.dt))
-        return state, fields, recs, u
+        return state, fields, recs, u[:3 * model.n_spheres]  # translations (with rotations u is [6N])
 
     return jax.jit(jax.vmap(member, in_axes=(m_axes, c_axes, None, s_axes)))
 
