@@ -21,6 +21,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ..pytree import pytree_dataclass, static_field
+from . import assembly as asm
 from . import cpm
 from . import slots as sl
 from .loads import PrescribedMotion
@@ -96,10 +97,20 @@ class CoordinateMap(Protocol):
         """v(qdot) on all DOFs [3N] (m/s)."""
 
     def rows(self, q, dofs) -> jax.Array:
-        """u(q) (or v(qdot)) at the given DOFs only, without building the whole vector."""
+        """v(qdot) (or the part of u(q) linear in q) at the given DOFs only, without building the whole vector."""
+
+    def displacement_rows(self, q, dofs) -> jax.Array:
+        """u(q) at the given DOFs only (m)."""
 
     def project(self, f) -> jax.Array:
         """The generalised force f_q of a full-order force f [3N] (N)."""
+
+    def slot_motion(self, model, q, qdot, prescribed) -> tuple:
+        """The relative motion of every slot's spheres the law needs at (q, qdot): (bonds, contacts
+        or None), `assembly.SlotMotion`s; prescribed DOFs follow `prescribed` (`prescribed_motion`)."""
+
+    def slot_project(self, model, out_b, out_c) -> jax.Array:
+        """The generalised force f_q of the slots' law outputs (N)."""
 
     def accelerate(self, fq) -> jax.Array:
         """qddot = M_q^-1 f_q."""
@@ -127,8 +138,17 @@ class FullMap:
     def rows(self, q, dofs):
         return q[dofs]
 
+    def displacement_rows(self, q, dofs):
+        return q[dofs]
+
     def project(self, f):
         return jnp.where(self.free, f, 0.0)
+
+    def slot_motion(self, model, q, qdot, prescribed):
+        return asm.gather_motion(model, jnp.where(self.free, q, prescribed[0]), jnp.where(self.free, qdot, prescribed[1]))
+
+    def slot_project(self, model, out_b, out_c):
+        return self.project(asm.scatter_forces(model, out_b, out_c))
 
     def accelerate(self, fq):
         return fq / self.mass
@@ -187,37 +207,10 @@ def contact_constants(model: Model) -> cpm.ContactConstants:
 def internal_force(model: Model, u, v, dt, bonds: sl.SlotHistory, contacts: sl.SlotHistory, step):
     """Bond and contact forces on every sphere, flattened [3N] (N), the updated histories and the
     law outputs (bonds, contacts). u: displacements [3N] (m) at this step; v: velocities [3N] (m/s)
-    of the half step before it. Bonds run `model.bond_law`, late contacts the general law (skipped
-    while every contact slot is padding). Forces: +F on i, -F on j (cpm-law 4.14)."""
-    n = model.n_spheres
-    const = contact_constants(model)
-    # One row gather of (u, v) per slot end: XLA:CPU gathers rows far faster than 12 scalar
-    # gathers, and the barrier keeps it from re-evaluating the prescribed motion inside them.
-    uv = jax.lax.optimization_barrier(jnp.concatenate([u.reshape(n, 3), v.reshape(n, 3)], axis=1))
-
-    def law_on(law, slots, hist):
-        d = uv[slots.j] - uv[slots.i]
-        w, dv = tuple(d[:, c] for c in range(3)), tuple(d[:, 3 + c] for c in range(3))
-        return law(const, model.law, model.material, slots, hist, w, dv, dt, step)
-
-    out_b, bonds = law_on(model.bond_law, model.bonds, bonds)
-    parts = [(model.bonds, out_b.force)]
-    if model.contacts.live:
-        out_c, contacts = law_on(cpm.CpmLaw(cap=model.bond_law.cap, xi=model.bond_law.xi,
-                                            prestress=model.bond_law.prestress), model.contacts, contacts)
-        parts.append((model.contacts, out_c.force))
-    else:
-        out_c = _inert_outputs(model.contacts)
-    idx = jnp.concatenate([jnp.concatenate([s.i, s.j]) for s, _ in parts])
-    val = jnp.concatenate([jnp.concatenate([f, -f]) for f in (sl.stack3(f) for _, f in parts)])
-    return jax.ops.segment_sum(val, idx, num_segments=n).reshape(-1), bonds, contacts, (out_b, out_c)
-
-
-def _inert_outputs(slots: sl.Slots) -> sl.SlotOutputs:
-    z = jnp.zeros(slots.size)
-    f = jnp.zeros(slots.size, bool)
-    return sl.SlotOutputs(force=(z, z, z), eps_n=z, sigma_n=z, sigma_t=(z, z, z), omega=jnp.ones(slots.size),
-                           active=f, removed=f, created=f)
+    of the half step before it (`assembly`: row gathers, the law, one scatter-add)."""
+    motion_b, motion_c = asm.gather_motion(model, u, v)
+    bonds, contacts, outs = asm.slot_law(model, motion_b, motion_c, dt, bonds, contacts, step)
+    return asm.scatter_forces(model, *outs), bonds, contacts, outs
 
 
 def local_damping(a, qdot, dt, damping):
@@ -257,20 +250,23 @@ def force_inputs(model: Model, cmap, state: State, k: int = 1):
 
 
 def step_force(model: Model, cmap, state: State, k: int):
-    """What the step of size k model.dt from `state` evaluates: (u [3N], f [3N], new bond and
-    contact histories, law outputs (bonds, contacts), prescribed (u_p, v_force, v_on, a_on))."""
-    dt = k * model.dt
-    u, v, prescribed = force_inputs(model, cmap, state, k)
-    f, bonds, contacts, outs = internal_force(model, u, v, dt, state.bonds, state.contacts, state.n)
-    return u, f, bonds, contacts, outs, prescribed
+    """What the step of size k model.dt from `state` evaluates: (f_q, new bond and contact
+    histories, law outputs (bonds, contacts), prescribed (u_p, v_force, v_on, a_on)). The slots'
+    relative motion and the projection of their forces come from the map (`CoordinateMap.slot_motion`,
+    `slot_project`), at the same state and prescribed motion as `force_inputs`."""
+    prescribed = prescribed_motion(model, state.n * model.dt, k)
+    motion_b, motion_c = cmap.slot_motion(model, state.q, state.qdot, prescribed)
+    bonds, contacts, outs = asm.slot_law(model, motion_b, motion_c, k * model.dt, state.bonds, state.contacts,
+                                         state.n)
+    return cmap.slot_project(model, *outs), bonds, contacts, outs, prescribed
 
 
 def leapfrog_step(model: Model, cmap, recorder: Recorder, k: int, state: State):
     """Advance one step of size k * model.dt; returns the new state and this step's records."""
     dt = k * model.dt
     free = model.free
-    u, f, bonds, contacts, (out_b, out_c), (_, _, vp_on, ap) = step_force(model, cmap, state, k)
-    a = local_damping(cmap.accelerate(cmap.project(f)), state.qdot, dt, model.damping)
+    fq, bonds, contacts, (out_b, out_c), (up, _, vp_on, ap) = step_force(model, cmap, state, k)
+    a = local_damping(cmap.accelerate(fq), state.qdot, dt, model.damping)
     qdot = state.qdot + dt * a
     q = state.q + dt * qdot
 
@@ -279,11 +275,11 @@ def leapfrog_step(model: Model, cmap, recorder: Recorder, k: int, state: State):
     mass = model.dof_masses()
     ke = cmap.kinetic_energy(on_step) + 0.5 * jnp.sum(jnp.where(free, 0.0, mass * vp_on * vp_on))
     rec = {
-        "probe_displacement": u[rows],
+        "probe_displacement": jnp.where(free[rows], cmap.displacement_rows(state.q, rows), up[rows]),
         "probe_velocity": jnp.where(free[rows], cmap.rows(on_step, rows), vp_on[rows]),
         "probe_acceleration": jnp.where(free[rows], cmap.rows(a, rows), ap[rows]),
         "kinetic_energy": ke,
-        "group_force": recorder.groups @ f.reshape(-1, 3),
+        "group_force": asm.group_force(model, recorder.groups, out_b, out_c),
         "damage": jnp.stack([jnp.mean(out_b.omega), jnp.max(out_b.omega),
                              jnp.sum(out_c.active).astype(jnp.float64)]),
     }

@@ -31,15 +31,15 @@ import scipy.linalg
 
 from ..dem import slots as sl
 from ..dem import dynamics as dy
+from . import rom
 from .rom import ReducedMap
 
 
 def slot_contributions(basis, slots: sl.Slots, force) -> jax.Array:
     """g_e = (Phi_i - Phi_j)^T F_e [S, m] (N) for slot forces F_e on sphere i ((x, y, z) of [S] or
     [S, 3]; cpm-law 4.14)."""
-    phi = basis.reshape(-1, 3, basis.shape[1])
     force = sl.stack3(force) if isinstance(force, tuple) else force
-    return jnp.einsum("sk,skm->sm", force, phi[slots.i] - phi[slots.j])
+    return -jnp.einsum("sk,skm->sm", force, rom.slot_differences(basis, slots))
 
 
 @functools.partial(jax.jit, static_argnames=("k", "n_frames", "stride"))
@@ -49,7 +49,7 @@ def _training_scan(model, cmap, basis, state, k, n_frames, stride):
 
     def frame(s, _):
         # The slot forces the next step will apply: the same force call as in leapfrog_step.
-        _, _, _, _, (out_b, out_c), _ = dy.step_force(model, cmap, s, k)
+        _, _, _, (out_b, out_c), _ = dy.step_force(model, cmap, s, k)
         g = jnp.concatenate([slot_contributions(basis, model.bonds, out_b.force),
                              slot_contributions(basis, model.contacts, out_c.force)])
         s, _ = jax.lax.scan(lambda c, _: step(c), s, None, length=stride)
@@ -313,8 +313,7 @@ def sub_model(model: dy.Model, rmap: ReducedMap, sampling: Sampling, keep_sphere
     # Full reduced mass: only the force is hyper-reduced, so the kinetic energy and the stable
     # step are exactly those of the plain reduced model.
     basis = padded(phi[dofs], 0.0)
-    cmap = ReducedMap(basis=jnp.asarray(basis), u_ref=jnp.asarray(padded(np.asarray(rmap.u_ref)[dofs], 0.0)),
-                      mass=rmap.mass, mass_inv=rmap.mass_inv, dof_mass=sub.dof_masses())
+    cmap = rom.with_slots(sub, jnp.asarray(basis), padded(np.asarray(rmap.u_ref)[dofs], 0.0), rmap.mass, rmap.mass_inv)
     observed = np.flatnonzero(np.asarray(sub.free))
     recover = np.linalg.pinv(basis[observed])
     return SubModel(model=sub, cmap=cmap, spheres=spheres, observed=observed, recover=recover,

@@ -3,9 +3,23 @@
 u_f = u_ref + Phi q on the free DOFs, M_q = Phi^T M Phi, f_q = Phi^T f(u) (paper Eqs. 20-22, without
 Eq. 20's stray leading Phi). Prescribed DOFs follow the loads exactly (Phi has zero rows there).
 `dem.dynamics.simulate` runs it unchanged: same force, loads, damping, scan and recorders.
+
+How a step gets the slots' relative motion and f_q (`slot_motion`, `slot_project`), by size:
+- few modes and slots (m S <= SLOT_TABLE_SIZE: small bases, hyper-reduced sub-models): the law
+  only needs each slot's relative motion, so the map keeps, per slot s = (i, j), the basis
+  difference B_s = Phi_j - Phi_i [3, m] (`SlotBasis`); w_s = B_s q + (u_ref,j - u_ref,i) and
+  dv_s = B_s qdot come from one product with (q, qdot), f_q = -sum_s B_s^T F_s from one more, and
+  only the slots that touch a prescribed DOF gather the loads' motion. No u [3N], no row gathers,
+  no scatter-add;
+- otherwise B (3 S m entries, S ~ 5.6 N) no longer fits in cache and costs more than the
+  full-order assembly (`dem.assembly`): u and v from one product with Phi^T, then the row gathers
+  and the scatter-add, and f_q = Phi^T f.
+Phi is stored transposed ([m, 3N], `basis_t`): XLA:CPU's products with the [3N, m] layout cost
+several times more inside the step (benchmarks/README.md has the measurements).
 """
 from __future__ import annotations
 
+import dataclasses
 import functools
 import math
 
@@ -13,32 +27,112 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ..dem import assembly as asm
 from ..dem import dynamics as dy
 from ..pytree import pytree_dataclass, replace
 from .pod import Basis
 
 
 @pytree_dataclass
-class ReducedMap:
-    """basis Phi [3N, m]; u_ref [3N] (m); mass [m, m] = Phi^T M Phi (kg); mass_inv its inverse."""
+class SlotBasis:
+    """One slot set's share of a reduced map: diff [m, 3, S] = Phi_j - Phi_i (the basis rows of
+    sphere j minus those of sphere i, per axis); ref [3, S] (m) the same difference of u_ref on the
+    free DOFs; edge [E] the slots with a prescribed DOF at either end (their relative motion also
+    has a prescribed part)."""
 
-    basis: jax.Array
+    diff: jax.Array
+    ref: jax.Array
+    edge: jax.Array
+
+    def motion(self, slots, q, qdot, pu, pv):
+        """(w, dv) of every slot (`dem.assembly.SlotMotion`); pu, pv: [N, 3] prescribed displacement
+        (m) and velocity (m/s), zero on free DOFs."""
+        m = self.diff.shape[0]
+        r = (jnp.stack([q, qdot]) @ self.diff.reshape(m, -1)).reshape(2, 3, -1)
+        i, j = slots.i[self.edge], slots.j[self.edge]
+        w = (r[0] + self.ref).at[:, self.edge].add((pu[j] - pu[i]).T)
+        dv = r[1].at[:, self.edge].add((pv[j] - pv[i]).T)
+        return tuple(w), tuple(dv)
+
+    def project(self, force):
+        """-sum_s B_s^T F_s [m] (N) of slot forces F on sphere i ((x, y, z) of [S])."""
+        return -(self.diff.reshape(self.diff.shape[0], -1) @ jnp.concatenate(force))
+
+
+def slot_differences(basis, slots) -> jax.Array:
+    """B_s = Phi_j - Phi_i [S, 3, m] of each slot (i, j) of basis [3N, m]."""
+    phi = jnp.asarray(basis).reshape(-1, 3, basis.shape[1])
+    return phi[slots.j] - phi[slots.i]
+
+
+def slot_basis(model: dy.Model, basis, u_ref, slots) -> SlotBasis:
+    """The `SlotBasis` of `slots` (the model's bonds or contacts) in basis [3N, m] about u_ref [3N]."""
+    n = model.n_spheres
+    ur = jnp.where(model.free, jnp.asarray(u_ref), 0.0).reshape(n, 3)
+    try:
+        prescribed = ~np.asarray(model.free).reshape(n, 3).all(axis=1)
+        edge = np.flatnonzero(prescribed[np.asarray(slots.i)] | prescribed[np.asarray(slots.j)])
+    except jax.errors.TracerArrayConversionError:  # traced: every slot takes the prescribed part
+        edge = np.arange(slots.size)
+    return SlotBasis(diff=jnp.transpose(slot_differences(basis, slots), (2, 1, 0)), ref=(ur[slots.j] - ur[slots.i]).T,
+                     edge=jnp.asarray(edge, jnp.int32))
+
+
+# Largest m x (bonds + live contact slots) whose per-slot tables the map keeps: on the beam
+# (11173 bonds) they beat the full-order assembly up to m ~ 15 (benchmarks/reduced_step.py).
+SLOT_TABLE_SIZE = 150_000
+
+
+@pytree_dataclass
+class ReducedMap:
+    """basis_t = Phi^T [m, 3N] (`basis` is Phi [3N, m]); u_ref [3N] (m); mass [m, m] = Phi^T M Phi
+    (kg); mass_inv its inverse; dof_mass [3N] (kg); bonds, contacts: the `SlotBasis` of the model's
+    slots (contacts: of none while they are all padding), or both None when they would be too
+    large (module docstring)."""
+
+    basis_t: jax.Array
     u_ref: jax.Array
     mass: jax.Array
     mass_inv: jax.Array
     dof_mass: jax.Array
+    bonds: SlotBasis | None = None
+    contacts: SlotBasis | None = None
+
+    @property
+    def basis(self):
+        return self.basis_t.T
 
     def displacement(self, q):
-        return self.u_ref + self.basis @ q
+        return self.u_ref + q @ self.basis_t
 
     def velocity(self, qdot):
-        return self.basis @ qdot
+        return qdot @ self.basis_t
 
     def rows(self, q, dofs):
-        return self.basis[dofs] @ q
+        return jnp.tensordot(q, self.basis_t[:, dofs], axes=1)
+
+    def displacement_rows(self, q, dofs):
+        return self.u_ref[dofs] + self.rows(q, dofs)
 
     def project(self, f):
-        return self.basis.T @ f
+        return self.basis_t @ f
+
+    def slot_motion(self, model, q, qdot, prescribed):
+        if self.bonds is None:
+            uv = jnp.stack([q, qdot]) @ self.basis_t
+            return asm.gather_motion(model, jnp.where(model.free, self.u_ref + uv[0], prescribed[0]),
+                                     jnp.where(model.free, uv[1], prescribed[1]))
+        if self.bonds.diff.shape[2] != model.bonds.size:
+            raise ValueError("reduced map: built for another model's slots (rom.reduced_map(model, ...))")
+        pu, pv = (jnp.where(model.free, 0.0, p).reshape(-1, 3) for p in prescribed[:2])
+        return (self.bonds.motion(model.bonds, q, qdot, pu, pv),
+                self.contacts.motion(model.contacts, q, qdot, pu, pv) if model.contacts.live else None)
+
+    def slot_project(self, model, out_b, out_c):
+        if self.bonds is None:
+            return self.project(asm.scatter_forces(model, out_b, out_c))
+        fq = self.bonds.project(out_b.force)
+        return fq + self.contacts.project(out_c.force) if model.contacts.live else fq
 
     def accelerate(self, fq):
         return self.mass_inv @ fq
@@ -53,7 +147,7 @@ class ReducedMap:
 
     def velocity_coordinates(self, v):
         """qdot = M_q^-1 Phi^T M v, the mass-weighted projection of a velocity field [3N]."""
-        return self.mass_inv @ (self.basis.T @ (self.dof_mass * v))
+        return self.mass_inv @ (self.basis_t @ (self.dof_mass * v))
 
 
 def reduced_mass(model: dy.Model, basis) -> jax.Array:
@@ -79,8 +173,21 @@ def reduced_map(model: dy.Model, basis: Basis | jax.Array, u_ref=None) -> Reduce
     if u_ref is None:
         u_ref = basis.mean if isinstance(basis, Basis) else jnp.zeros(phi.shape[0])
     mass = reduced_mass(model, phi)
-    return ReducedMap(basis=phi, u_ref=jnp.asarray(u_ref), mass=mass, mass_inv=jnp.linalg.inv(mass),
-                      dof_mass=model.dof_masses())
+    return with_slots(model, phi, u_ref, mass, jnp.linalg.inv(mass))
+
+
+def with_slots(model: dy.Model, basis, u_ref, mass, mass_inv) -> ReducedMap:
+    """The ReducedMap of basis [3N, m] and u_ref [3N] (m) on `model`'s slots, with the given
+    reduced mass [m, m] (kg) and its inverse; per-slot tables when they are small enough
+    (`SLOT_TABLE_SIZE`)."""
+    basis, u_ref = jnp.asarray(basis), jnp.asarray(u_ref)
+    cmap = ReducedMap(basis_t=basis.T, u_ref=u_ref, mass=mass, mass_inv=mass_inv, dof_mass=model.dof_masses())
+    contacts = model.contacts if model.contacts.live else dataclasses.replace(
+        model.contacts, i=model.contacts.i[:0], j=model.contacts.j[:0])
+    if basis.shape[1] * (model.bonds.size + contacts.size) > SLOT_TABLE_SIZE:
+        return cmap
+    return dataclasses.replace(cmap, bonds=slot_basis(model, basis, u_ref, model.bonds),
+                               contacts=slot_basis(model, basis, u_ref, contacts))
 
 
 def _force_at(model, state: dy.State, u, v, dt):
