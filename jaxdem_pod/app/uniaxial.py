@@ -23,6 +23,7 @@ sign can be larger in magnitude. The config is declared in `app.uniaxial_config`
 from __future__ import annotations
 
 import functools
+import time
 from importlib import resources
 
 import numpy as np
@@ -114,7 +115,10 @@ def run_fixed(ctx: Context, setup, name: str, basis: pod.Basis, full):
 
 def _adaptive_result(ctx: Context, out: ad.AdaptiveRun, attrs: dict, full):
     sw = out.switches
+    # The run's wall time includes its updates (POD, switches, stable steps), done between stretches.
+    timings = {**out.timings, "wall_time_s": out.timings["wall_time_s"] + out.timings["update_time_s"]}
     attrs = {**attrs, "full_order_steps": out.full_order_steps, "n_updates": len(out.bases),
+             "update_time_s": out.timings["update_time_s"],
              "max_switch_ke_jump": max((s.ke_jump for s in sw), default=0.0),
              "max_switch_u_jump": max((s.u_jump for s in sw), default=0.0)}
     extra = {"phase_start": np.array([p.start for p in out.phases]),
@@ -123,7 +127,7 @@ def _adaptive_result(ctx: Context, out: ad.AdaptiveRun, attrs: dict, full):
              "indicator": out.indicator}
     units = {"extra/phase_start": "step", "extra/phase_full_order": "1", "extra/phase_step_multiple": "1",
              "extra/indicator": "step, 1"}
-    return _result(ctx, out.recording, out.timings, attrs, full, extra=extra, units=units)
+    return _result(ctx, out.recording, timings, attrs, full, extra=extra, units=units)
 
 
 def end_lifting(model) -> np.ndarray:
@@ -134,9 +138,9 @@ def end_lifting(model) -> np.ndarray:
     return rom.static_lifting(model, state, d / np.abs(d).max())[:, None]
 
 
-def run_adaptive(ctx: Context, setup, name: str, full, cycle_steps: int | None, lifting=None):
+def run_adaptive(ctx: Context, setup, name: str, full, cycle_steps: int | None, lifting=None, offline_s: float = 0.0):
     """Cyclic (cycle_steps given) or indicator-driven updates through the runner's `simulate`;
-    `lifting` ([3N, e] or None) joins every updated basis."""
+    `lifting` ([3N, e] or None) joins every updated basis; offline_s: the time it took (s)."""
     cfg, a = ctx.config, ctx.config.adaptive
     model = setup.model
     cmap = dy.full_map(model)
@@ -150,12 +154,12 @@ def run_adaptive(ctx: Context, setup, name: str, full, cycle_steps: int | None, 
     state = dy.initial_state(model, cmap)
     if cycle_steps is not None:
         out = ad.run_cyclic(model, state, cfg.time.steps, setup.recorder(), cycle_steps=cycle_steps, **common)
-        attrs = {"kind": "adaptive", "cycle_steps": cycle_steps, "n_modes": a.modes, "lifting": lifting is not None,
+        attrs = {"kind": "adaptive", "offline_time_s": offline_s, "cycle_steps": cycle_steps, "n_modes": a.modes, "lifting": lifting is not None,
                  "max_step_multiple": a.max_step_multiple}
     else:
         out = ad.run_indicator(model, state, cfg.time.steps, setup.recorder(), tolerance=a.indicator_tolerance,
                                **common)
-        attrs = {"kind": "adaptive_indicator", "indicator_tolerance": a.indicator_tolerance, "n_modes": a.modes,
+        attrs = {"kind": "adaptive_indicator", "offline_time_s": offline_s, "indicator_tolerance": a.indicator_tolerance, "n_modes": a.modes,
                  "lifting": lifting is not None, "max_step_multiple": a.max_step_multiple}
     return _adaptive_result(ctx, out, attrs, full)
 
@@ -188,10 +192,11 @@ def run(ctx: Context) -> str:
     for name, m in fixed.items():
         results[name] = ctx.case(name, lambda: run_fixed(
             ctx, setup, name, pod.pod_basis(head[1].fields, np.asarray(setup.model.free), n_modes=m), full))
-    lifting = functools.cache(lambda: end_lifting(setup.model) if a.lifting else None)
+    lifting = functools.cache(lambda: _timed(lambda: end_lifting(setup.model)) if a.lifting else (None, 0.0))
     runs = {f"adaptive_T{t}": t for t in a.cycle_steps} | ({"adaptive_indicator": None} if a.indicator else {})
     for name, t in runs.items():
-        results[name] = ctx.case(name, lambda: run_adaptive(ctx, setup, name, full, t, lifting()))
+        # Every adaptive case needs the lifting: each counts its time as offline, though it is computed once.
+        results[name] = ctx.case(name, lambda: run_adaptive(ctx, setup, name, full, t, *lifting()))
     return _report(ctx, {n: r for n, r in results.items() if r is not None}, yade_check(cfg, full))
 
 
@@ -217,10 +222,13 @@ def _report(ctx: Context, results: dict, yade: dict | None) -> str:
     ]
     rows = [[n, r.attrs["peak_stress_pa"] / 1e6, r.attrs["strain_at_peak"] * 1e3,
              r.attrs.get("peak_stress_error"), r.attrs.get("strain_at_peak_error"), r.attrs.get("curve_l2_error"),
-             r.attrs["full_order_steps"], r.attrs.get("n_updates"), r.wall_time_s] for n, r in results.items()]
+             r.attrs["full_order_steps"], r.attrs.get("n_updates"), r.wall_time_s, r.compile_time_s,
+             r.attrs.get("offline_time_s"), *(metrics.speed_ups(full, r) if r is not full else (None, None))]
+            for n, r in results.items()]
     table = report.markdown_table(["case", "peak stress [MPa]", "strain at peak [1e-3]", "peak error (rel.)",
                                    "strain-at-peak error (rel.)", "curve L2 error vs full", "full-order steps",
-                                   "bases built", "wall s"], rows)
+                                   "bases built", "wall s", "compile s", "offline s", "online speed-up",
+                                   "end-to-end speed-up"], rows)
     sections = [("Cases vs the full-order run", table, [])]
     lines = ["", table]
     if yade is not None:
@@ -232,6 +240,12 @@ def _report(ctx: Context, results: dict, yade: dict | None) -> str:
     sections.append(("Figures", "Fig. 12 fixed bases, Fig. 13 adaptive updates, Fig. 14 |u_y| of P.", figs))
     report.write_report(out / f"{stem}.md", f"Application 3: uniaxial {mode}", sections)
     return "\n".join(lines)
+
+
+def _timed(compute):
+    """(compute(), its wall time in s)."""
+    t0 = time.perf_counter()
+    return compute(), time.perf_counter() - t0
 
 
 def _fixed_steps(config) -> int:

@@ -243,7 +243,9 @@ class _Runner:
         t0 = time.perf_counter()
         snaps = self._snapshots
         n_modes = min(self.n_modes, snaps.fields.shape[0])
-        basis = pod.pod_basis(snaps.fields, np.asarray(self.model.free), n_modes=n_modes)
+        # Method of snapshots: an eigen-decomposition of the 100 x 100 Gram matrix, ~15x cheaper
+        # than an SVD of the snapshots here (NOTES.md, issue 17).
+        basis = pod.pod_basis(snaps.fields, np.asarray(self.model.free), n_modes=n_modes, method="snapshots")
         self.bases.append(basis)
         u_switch, _, _ = dy.force_inputs(self.model, dy.full_map(self.model), self.state)
         self.rmap, self.state, sw = enter_reduced(self.model, basis, self.state, self.lifting)

@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import dataclasses
 
-import jax.numpy as jnp
 import numpy as np
 
 
@@ -61,8 +60,10 @@ def _thin_svd(x: np.ndarray, method: str, rank: int | None, seed: int):
     if method == "auto":
         method = "svd" if min(n, f) <= 4000 else "snapshots"
     if method == "svd":
-        u, s, _ = jnp.linalg.svd(jnp.asarray(x), full_matrices=False)
-        return np.asarray(u), np.asarray(s)
+        # LAPACK's gesdd through numpy: XLA's CPU SVD (jnp.linalg.svd) took ~10x longer here
+        # (2.4 s vs 0.26 s for the adaptive runs' 5961 x 100 snapshots, NOTES.md).
+        u, s, _ = np.linalg.svd(x, full_matrices=False)
+        return u, s
     if method == "snapshots":
         # Method of snapshots: eigen-decomposition of the F x F correlation X^T X, so memory is
         # O(n F + F^2) instead of an n x n problem; U = X V / s.
