@@ -57,8 +57,6 @@ def captured_energy(values) -> np.ndarray:
 
 def _thin_svd(x: np.ndarray, method: str, rank: int | None, seed: int):
     n, f = x.shape
-    if method == "auto":
-        method = "svd" if min(n, f) <= 4000 else "snapshots"
     if method == "svd":
         # LAPACK's gesdd through numpy: XLA's CPU SVD (jnp.linalg.svd) took ~10x longer here
         # (2.4 s vs 0.26 s for the adaptive runs' 5961 x 100 snapshots, NOTES.md).
@@ -102,6 +100,8 @@ def pod_basis(fields, free, *, n_modes: int | None = None, energy_tol: float | N
         # range finder of rank >= 100 with three power iterations gets the leading modes to
         # round-off at a fraction of the full decomposition's cost; values then holds rank entries.
         method, rank = "randomized", max(n_modes, 100)
+    elif method == "auto":
+        method = "svd" if min(x.shape) <= 4000 else "snapshots"
     u, s = _thin_svd(x, method, rank, seed)
     values = s ** 2
     nonzero = int(np.sum(s > s[0] * 1e-13)) if s.size and s[0] > 0 else 0
@@ -120,6 +120,15 @@ def pod_basis(fields, free, *, n_modes: int | None = None, energy_tol: float | N
         if not 1 <= m <= u.shape[1]:
             raise ValueError(f"modes: must be in 1..{u.shape[1]} (the snapshot rank bound) (got {n_modes})")
     u = u[:, :m]
+    if method == "snapshots":
+        # X V / s is orthonormal only to eps (s_0 / s_i)^2; one Cholesky QR pass restores it to
+        # round-off at the cost of two n x m x m products (Householder QR where the modes kept
+        # are too close to dependent for Cholesky).
+        try:
+            u = np.linalg.solve(np.linalg.cholesky(u.T @ u), u.T).T
+        except np.linalg.LinAlgError:
+            q, r = np.linalg.qr(u)
+            u = q * np.where(np.diag(r) < 0, -1.0, 1.0)
     signs = np.sign(u[np.argmax(np.abs(u), axis=0), np.arange(m)])
     u = u * np.where(signs == 0, 1.0, signs)
     free = np.asarray(free, bool)
