@@ -1,5 +1,5 @@
 """Two-sphere scenarios R1-R7 with rotations (docs/rotations.md section 5), replayed through the
-engine's own step (`dynamics.step_force` and `leapfrog_step` of a model with rotations) against YADE 2023.02a's per-step state.
+engine's own step (`dynamics.internal_force` at `force_inputs`, and `leapfrog_step` of a model with rotations) against YADE 2023.02a's per-step state.
 
 The drive: YADE's blocked DOFs are prescribed DOFs here. Their displacement at step k is the table
 of YADE's own positions (pos after step k - 1; the drive's accumulated float64 positions), and
@@ -88,7 +88,8 @@ def _replay(model, qdot0):
     recorder = dy.make_recorder(2, [0, 1], energy=False)
 
     def step(state, _):
-        u, f, bonds, _, (out, _), (_, v_force, _, _) = dy.step_force(model, cmap, state, 1)
+        u, v, (_, v_force, _, _) = dy.force_inputs(model, cmap, state)
+        f, bonds, _, (out, _) = dy.internal_force(model, u, v, model.dt, state.bonds, state.contacts, state.n)
         new, _ = dy.leapfrog_step(model, cmap, recorder, 1, state)
         free = model.free
         first = lambda v: sl.stack3(v)[0]  # noqa: E731

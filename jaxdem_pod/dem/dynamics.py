@@ -21,11 +21,13 @@ import jax.numpy as jnp
 import numpy as np
 
 from ..pytree import pytree_dataclass, static_field
+from . import assembly as asm
+from .assembly import contact_constants, internal_force
 from . import cpm
 from . import slots as sl
-from .forces import contact_constants, internal_force
 from .loads import PrescribedMotion
 from .driver import ChunkedRun, ChunkInfo, Recording, SimulationBlowUp, drive, signature
+from .recording import Recorder, make_recorder
 
 __all__ = ["Model", "State", "CoordinateMap", "FullMap", "full_map", "Recorder", "make_recorder", "internal_force",
            "prescribed_motion", "force_inputs", "step_force", "leapfrog_step", "run_chunk", "simulate", "initial_state",
@@ -40,7 +42,7 @@ class Model:
     damping the YADE local-damping coefficient lambda (paper Eq. 23); law: the Law2 options;
     bond_law: the CPM law the bonds run (`cpm.select_law`, chosen once on the host; late contacts
     always run the general law); rotations: 6 DOFs per sphere, the rotations scaled by the radius
-    (`dem.forces`), loads and DOF vectors [6N]."""
+    (`dem.assembly`), loads and DOF vectors [6N]."""
 
     x0: jax.Array
     radii: jax.Array
@@ -103,10 +105,20 @@ class CoordinateMap(Protocol):
         """v(qdot) on all DOFs [3N] (m/s)."""
 
     def rows(self, q, dofs) -> jax.Array:
-        """u(q) (or v(qdot)) at the given DOFs only, without building the whole vector."""
+        """v(qdot) (or the part of u(q) linear in q) at the given DOFs only, without building the whole vector."""
+
+    def displacement_rows(self, q, dofs) -> jax.Array:
+        """u(q) at the given DOFs only (m)."""
 
     def project(self, f) -> jax.Array:
         """The generalised force f_q of a full-order force f [3N] (N)."""
+
+    def slot_motion(self, model, q, qdot, prescribed) -> tuple:
+        """The relative motion of every slot's spheres the law needs at (q, qdot): (bonds, contacts
+        or None), `assembly.SlotMotion`s; prescribed DOFs follow `prescribed` (`prescribed_motion`)."""
+
+    def slot_project(self, model, out_b, out_c) -> jax.Array:
+        """The generalised force f_q of the slots' law outputs (N)."""
 
     def accelerate(self, fq) -> jax.Array:
         """qddot = M_q^-1 f_q."""
@@ -134,8 +146,17 @@ class FullMap:
     def rows(self, q, dofs):
         return q[dofs]
 
+    def displacement_rows(self, q, dofs):
+        return q[dofs]
+
     def project(self, f):
         return jnp.where(self.free, f, 0.0)
+
+    def slot_motion(self, model, q, qdot, prescribed):
+        return asm.gather_motion(model, jnp.where(self.free, q, prescribed[0]), jnp.where(self.free, qdot, prescribed[1]))
+
+    def slot_project(self, model, out_b, out_c):
+        return self.project(asm.scatter_forces(model, out_b, out_c))
 
     def accelerate(self, fq):
         return fq / self.mass
@@ -149,42 +170,6 @@ class FullMap:
 
 def full_map(model: Model) -> FullMap:
     return FullMap(mass=model.dof_masses(), free=model.free)
-
-
-@pytree_dataclass
-class Recorder:
-    """What the scan records. probe_dofs: [P, 3] DOF indices of the probe spheres; groups: [G, N]
-    0/1 weights of sphere groups whose received bond force is recorded (reactions, N);
-    field_stride: displacement fields are kept every field_stride steps; sphere_damage: also keep,
-    at the same frames, each sphere's mean bond damage omega (for ParaView); slot_forces: also keep
-    every step's force of every slot (bonds, then contacts; training data of hyper-reduction)."""
-
-    probe_dofs: jax.Array
-    groups: jax.Array
-    field_stride: int = static_field(default=10)
-    energy: bool = static_field(default=True)
-    sphere_damage: bool = static_field(default=False)
-    slot_forces: bool = static_field(default=False)
-
-
-def make_recorder(n_spheres: int, probes=(), groups=(), field_stride: int = 10, energy: bool = True,
-                  sphere_damage: bool = False, slot_forces: bool = False) -> Recorder:
-    probes = np.asarray(probes, np.int64).reshape(-1)
-    if probes.size and (probes.min() < 0 or probes.max() >= n_spheres):
-        raise ValueError(f"probe: sphere index out of range 0..{n_spheres - 1} (got {probes.tolist()})")
-    w = np.zeros((len(groups), n_spheres))
-    for g, members in enumerate(groups):
-        members = np.asarray(members, np.int64).reshape(-1)
-        if members.size == 0:
-            raise ValueError(f"group {g}: empty sphere group")
-        if members.min() < 0 or members.max() >= n_spheres:
-            raise ValueError(f"group {g}: sphere index out of range 0..{n_spheres - 1}")
-        w[g, members] = 1.0
-    if field_stride < 1:
-        raise ValueError(f"field_stride: must be >= 1 (got {field_stride})")
-    return Recorder(probe_dofs=jnp.asarray(3 * probes[:, None] + np.arange(3)[None, :], jnp.int32),
-                    groups=jnp.asarray(w), field_stride=int(field_stride), energy=energy,
-                    sphere_damage=sphere_damage, slot_forces=slot_forces)
 
 
 def local_damping(a, qdot, dt, damping):
@@ -224,20 +209,23 @@ def force_inputs(model: Model, cmap, state: State, k: int = 1):
 
 
 def step_force(model: Model, cmap, state: State, k: int):
-    """What the step of size k model.dt from `state` evaluates: (u [3N], f [3N], new bond and
-    contact histories, law outputs (bonds, contacts), prescribed (u_p, v_force, v_on, a_on))."""
-    dt = k * model.dt
-    u, v, prescribed = force_inputs(model, cmap, state, k)
-    f, bonds, contacts, outs = internal_force(model, u, v, dt, state.bonds, state.contacts, state.n)
-    return u, f, bonds, contacts, outs, prescribed
+    """What the step of size k model.dt from `state` evaluates: (f_q, new bond and contact
+    histories, law outputs (bonds, contacts), prescribed (u_p, v_force, v_on, a_on)). The slots'
+    relative motion and the projection of their forces come from the map (`CoordinateMap.slot_motion`,
+    `slot_project`), at the same state and prescribed motion as `force_inputs`."""
+    prescribed = prescribed_motion(model, state.n * model.dt, k)
+    motion_b, motion_c = cmap.slot_motion(model, state.q, state.qdot, prescribed)
+    bonds, contacts, outs = asm.slot_law(model, motion_b, motion_c, k * model.dt, state.bonds, state.contacts,
+                                         state.n)
+    return cmap.slot_project(model, *outs), bonds, contacts, outs, prescribed
 
 
 def leapfrog_step(model: Model, cmap, recorder: Recorder, k: int, state: State):
     """Advance one step of size k * model.dt; returns the new state and this step's records."""
     dt = k * model.dt
     free = model.free
-    u, f, bonds, contacts, (out_b, out_c), (_, _, vp_on, ap) = step_force(model, cmap, state, k)
-    a = local_damping(cmap.accelerate(cmap.project(f)), state.qdot, dt, model.damping)
+    fq, bonds, contacts, (out_b, out_c), (up, _, vp_on, ap) = step_force(model, cmap, state, k)
+    a = local_damping(cmap.accelerate(fq), state.qdot, dt, model.damping)
     qdot = state.qdot + dt * a
     q = state.q + dt * qdot
 
@@ -246,11 +234,11 @@ def leapfrog_step(model: Model, cmap, recorder: Recorder, k: int, state: State):
     mass = model.dof_masses()
     ke = cmap.kinetic_energy(on_step) + 0.5 * jnp.sum(jnp.where(free, 0.0, mass * vp_on * vp_on))
     rec = {
-        "probe_displacement": u[rows],
+        "probe_displacement": jnp.where(free[rows], cmap.displacement_rows(state.q, rows), up[rows]),
         "probe_velocity": jnp.where(free[rows], cmap.rows(on_step, rows), vp_on[rows]),
         "probe_acceleration": jnp.where(free[rows], cmap.rows(a, rows), ap[rows]),
         "kinetic_energy": ke,
-        "group_force": recorder.groups @ f[:3 * model.n_spheres].reshape(-1, 3),
+        "group_force": asm.group_force(model, recorder.groups, out_b, out_c),
         "damage": jnp.stack([jnp.mean(out_b.omega), jnp.max(out_b.omega),
                              jnp.sum(out_c.active).astype(jnp.float64)]),
     }

@@ -40,7 +40,7 @@ class PrescribedMotion:
 
 def with_rotations(motion: PrescribedMotion) -> PrescribedMotion:
     """The translation-only `motion` [3N] on the 6N DOFs of a model with rotations (translations,
-    then r theta; `dem.forces`): a sphere whose three translations are all prescribed has its
+    then r theta; `dem.assembly`): a sphere whose three translations are all prescribed has its
     rotations held too (YADE's blockedDOFs 'xyzXYZ'), every other sphere rotates freely (YADE's
     UniaxialStrainer blocks only the axial DOF of its end spheres). Host side."""
     prescribed = np.asarray(motion.prescribed)

@@ -1,9 +1,50 @@
-"""Host-side records of a run and the errors a run reports (numpy, SI units)."""
+"""What a run records: the scan's recorder (`Recorder`, jax), the host-side records of a run and
+the errors a run reports (numpy, SI units)."""
 from __future__ import annotations
 
 import dataclasses
 
+import jax
+import jax.numpy as jnp
 import numpy as np
+
+from ..pytree import pytree_dataclass, static_field
+
+
+@pytree_dataclass
+class Recorder:
+    """What the scan records. probe_dofs: [P, 3] DOF indices of the probe spheres; groups: [G, N]
+    0/1 weights of sphere groups whose received bond force is recorded (reactions, N);
+    field_stride: displacement fields are kept every field_stride steps; sphere_damage: also keep,
+    at the same frames, each sphere's mean bond damage omega (for ParaView); slot_forces: also keep
+    every step's force of every slot (bonds, then contacts; training data of hyper-reduction)."""
+
+    probe_dofs: jax.Array
+    groups: jax.Array
+    field_stride: int = static_field(default=10)
+    energy: bool = static_field(default=True)
+    sphere_damage: bool = static_field(default=False)
+    slot_forces: bool = static_field(default=False)
+
+
+def make_recorder(n_spheres: int, probes=(), groups=(), field_stride: int = 10, energy: bool = True,
+                  sphere_damage: bool = False, slot_forces: bool = False) -> Recorder:
+    probes = np.asarray(probes, np.int64).reshape(-1)
+    if probes.size and (probes.min() < 0 or probes.max() >= n_spheres):
+        raise ValueError(f"probe: sphere index out of range 0..{n_spheres - 1} (got {probes.tolist()})")
+    w = np.zeros((len(groups), n_spheres))
+    for g, members in enumerate(groups):
+        members = np.asarray(members, np.int64).reshape(-1)
+        if members.size == 0:
+            raise ValueError(f"group {g}: empty sphere group")
+        if members.min() < 0 or members.max() >= n_spheres:
+            raise ValueError(f"group {g}: sphere index out of range 0..{n_spheres - 1}")
+        w[g, members] = 1.0
+    if field_stride < 1:
+        raise ValueError(f"field_stride: must be >= 1 (got {field_stride})")
+    return Recorder(probe_dofs=jnp.asarray(3 * probes[:, None] + np.arange(3)[None, :], jnp.int32),
+                    groups=jnp.asarray(w), field_stride=int(field_stride), energy=energy,
+                    sphere_damage=sphere_damage, slot_forces=slot_forces)
 
 
 @dataclasses.dataclass
