@@ -3,11 +3,12 @@ files (issue 16): the estimate is recomputed from each case's stored fields alon
 as the app stores it in `error_estimate_percent`), so results written before the estimate existed
 can be checked too.
 
-    .venv/bin/python benchmarks/error_estimate.py [--calibration=C_s,C_t] RESULTS.h5 [RESULTS.h5 ...]
+    .venv/bin/python benchmarks/error_estimate.py [--calibration=C] [--full-frames] RESULTS.h5 [RESULTS.h5 ...]
 
-Prints one row per reduced case (true RMSE, estimate, ratio, cost of the estimate vs the run) and
-the two measures of the issue: how many cases lie within a factor 3, and the Spearman rank
-correlation of estimate and truth.
+Prints one row per reduced case (true RMSE, estimate, ratio, cost of the estimate vs the run, the
+frame stride of the app's budget) and the two measures of the issue: how many cases lie within a
+factor 3, and the Spearman rank correlation of estimate and truth. --full-frames evaluates every
+field frame instead of the app's budget.
 """
 from __future__ import annotations
 
@@ -41,7 +42,7 @@ def cases(path):
     return cfg, out
 
 
-def main(paths, calibration=None):
+def main(paths, calibration=None, full_frames=False):
     rows = []
     for path in paths:
         cfg, found = cases(path)
@@ -55,16 +56,20 @@ def main(paths, calibration=None):
             k = int(attrs["k"])
             rmap = rom.reduced_map(model, modes)
             rec = SimpleNamespace(fields=fields.reshape(fields.shape[0], -1), field_steps=field_steps, steps=steps * k)
-            stride = estimate.frame_stride_for_budget(fields.shape[0], steps.size)
+            # The app's budget; a hyper-reduced case's steps cost less than a full-order force (its ratio).
+            ratio = attrs.get("rom_step_cost_s", 0.0) / attrs["step_cost_s"] if attrs.get("step_cost_s") else 1.0
+            stride = 1 if full_frames else estimate.frame_stride_for_budget(fields.shape[0], steps.size, n_modes=modes.shape[1],
+                                                                            force_cost_ratio=max(ratio, 1.0))
             t0 = time.perf_counter()
             _, pct = estimate.error_estimate(model, rmap, rec, k=k, frame_stride=stride, jacobi_inv=jac,
                                              calibration=calibration)
             cost = time.perf_counter() - t0
-            rows.append((f"{cfg.name}:{name}", k, attrs["rmse_percent"], pct, cost / max(attrs["wall_time_s"], 1e-9)))
-    print("| case | k | true RMSE % | estimate % | estimate / true | estimate time / run wall |")
-    print("|---|---|---|---|---|---|")
-    for name, k, true, est, cost in rows:
-        print(f"| {name} | {k} | {true:.3g} | {est:.3g} | {est / true:.2f} | {cost:.2f} |")
+            rows.append((f"{cfg.name}:{name}", k, attrs["rmse_percent"], pct, stride,
+                         cost / max(attrs["wall_time_s"], 1e-9)))
+    print("| case | k | true RMSE % | estimate % | estimate / true | frame stride | estimate time / run wall |")
+    print("|---|---|---|---|---|---|---|")
+    for name, k, true, est, stride, cost in rows:
+        print(f"| {name} | {k} | {true:.3g} | {est:.3g} | {est / true:.2f} | {stride} | {cost:.2f} |")
     true = np.array([r[2] for r in rows])
     est = np.array([r[3] for r in rows])
     within = np.sum((est / true <= 3) & (est / true >= 1 / 3))
@@ -75,7 +80,13 @@ def main(paths, calibration=None):
 
 if __name__ == "__main__":
     args = sys.argv[1:]
-    cal = None
-    if args and args[0].startswith("--calibration="):
-        cal = tuple(float(x) for x in args.pop(0).split("=", 1)[1].split(","))
-    main(args, cal)
+    cal, full = None, False
+    while args and args[0].startswith("--"):
+        opt = args.pop(0)
+        if opt.startswith("--calibration="):
+            cal = float(opt.split("=", 1)[1])
+        elif opt == "--full-frames":
+            full = True
+        else:
+            raise SystemExit(f"unknown option {opt}")
+    main(args, cal, full)

@@ -1,4 +1,5 @@
-"""The a-posteriori error estimate of reduced runs (reduced/estimate.py), on the conftest block.
+"""The a-posteriori error estimate of reduced runs (reduced/estimate.py): the exact modal
+response it integrates, and the estimate on the conftest block.
 
 Beam-like vibration in small (as tests/test_reduced_accuracy.py): face y = -0.05 fixed, face
 y = +0.05 driven along z with 2e-5 sin(2 pi 2500 t); POD basis from the first 1000 steps of the
@@ -35,6 +36,33 @@ def case(block, material):
                 jacobi=est.block_jacobi(undamped))
 
 
+def test_modal_response_is_exact_for_piecewise_linear_forcing():
+    """y'' + w^2 y = h(t) from rest: for a step to h0 at t = 0+ ... here a ramp h = b t (b = h1 / t1)
+    then constant h1, the closed forms y = b (t - sin(w t) / w) / w^2 on the ramp, and after it the
+    free oscillation about h1 / w^2 that continues the ramp's end state."""
+    w, t1, h1 = np.array([3.0e4, 7.0e3]), 2e-4, np.array([5.0, -2.0])
+    b = h1 / t1
+    times = np.linspace(t1 / 50, 3 * t1, 150)
+    forcing = np.where(times[:, None] <= t1, b * times[:, None], h1)
+    y = est.modal_response(w, forcing, times)
+    ramp = b * (t1 - np.sin(w * t1) / w) / w ** 2
+    ramp_v = b * (1 - np.cos(w * t1)) / w ** 2
+    s = np.clip(times[:, None] - t1, 0.0, None)
+    after = h1 / w ** 2 + (ramp - h1 / w ** 2) * np.cos(w * s) + ramp_v / w * np.sin(w * s)
+    exact = np.where(times[:, None] <= t1, b * (times[:, None] - np.sin(w * times[:, None]) / w) / w ** 2, after)
+    np.testing.assert_allclose(y, exact, rtol=1e-9, atol=1e-12 * np.abs(exact).max())
+
+
+def test_transport_of_a_resonant_residual_grows_linearly():
+    """One mode forced at its own frequency grows as t / (2 w) (the resonant amplification a static
+    compliance misses): h = sin(w t) gives y = (sin(w t) - w t cos(w t)) / (2 w^2)."""
+    w = np.array([2 * np.pi * 2.5e3])
+    times = np.arange(1, 4001) * 2e-6
+    y = est.modal_response(w, np.sin(w * times)[:, None], times)[:, 0]
+    exact = (np.sin(w * times) - w * times * np.cos(w * times)) / (2 * w ** 2)
+    assert np.abs(y - exact).max() < 2e-3 * np.abs(exact).max()
+
+
 def test_full_rank_basis_has_no_error(case):
     """A basis spanning every free DOF makes the reduced run the full run: the estimate vanishes."""
     model = case["model"]
@@ -58,7 +86,8 @@ def test_estimate_grows_when_modes_are_removed(case):
 
 @pytest.mark.slow
 def test_estimate_within_factor_three_of_the_truth(case):
-    """Calibration case of the (experimental) estimate: 10 modes at the stable step multiple (k = 2)."""
+    """10 modes at the stable step multiple (k = 2): the estimate (not fitted to this case) within a
+    factor 3 of the true Eq. 24 RMSE."""
     model, cmap, probe, driven = case["model"], case["cmap"], case["probe"], case["driven"]
     rec = dy.make_recorder(model.n_spheres, [probe], [driven], field_stride=STRIDE, energy=False)
     _, full, _ = dy.simulate(model, cmap, dy.initial_state(model, cmap), STEPS, rec, chunk=500)

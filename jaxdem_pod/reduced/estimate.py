@@ -1,79 +1,73 @@
 """A-posteriori error estimate of a reduced (Galerkin POD) run from its stored field frames alone.
 
-No full-order run is needed. At the field frames j of the reduced run (displacements u_j [3N], m,
-at times t_j, s), three displacement errors (m) are estimated and combined in quadrature:
+No full-order run is needed. The error e = u - u_r of the reduced run u_r against the full-order
+solution u obeys, to first order, the full-order equation of motion linearised about rest and
+driven by the force the basis cannot carry:
 
-Spatial (what the basis cannot carry):
-1. Bond state: the CPM histories (incremental shear, damage kappa) are replayed at frame
-   resolution along the reduced trajectory, one full-order force evaluation per frame, the shear
-   increment of frame j being the change of the displacement since frame j-1 (prescribed DOFs one
-   reduced step ahead, as the integrator's force sees them). This gives the full-order internal
-   force f_j = f(u_j, history_j) [3N] (N) and each sphere's mean bond damage omega_j [N].
-2. Residual: an undamped Galerkin run accelerates with M Phi qddot = P f_j, P = M Phi M_q^-1 Phi^T
-   (M_q = Phi^T M Phi), so the full-order equation of motion M a = f is violated by the force the
-   basis cannot carry, r_j = (I - P) f_j on the free DOFs (N); Phi^T r_j = 0, and r_j = 0 for a basis
-   spanning every free DOF. No acceleration has to be differentiated.
-3. Response: e_s,j = alpha D_j^-1 r_j (m), D the 3x3 sphere blocks of the tangent stiffness at rest
-   (block Jacobi, from Jacobian-vector products on a colouring of the bond graph, once), each
-   sphere's block softened by max(1 - omega, DAMAGE_FLOOR) (secant stiffness of damaged bonds);
-   alpha = |K^-1 r| / |D^-1 r| on the frame of the largest residual (one Krylov solve of at most
-   CG_ITERATIONS JVPs, K the tangent at rest), the global compliance the local D misses.
+    M e'' + K e = r(t),    e(0) = e'(0) = 0,
 
-Temporal (what the larger step k dt does): `dephasing` -- the free-vibration part of each reduced
-mode (|modal acceleration| / omega_i^2) runs at the leapfrog frequency of k dt instead of that of
-dt and dephases, e_t,j = sqrt(sum_i (A_i(t_j) |Phi psi_i| min(eps_i t_j, sqrt 2))^2); 0 for k = 1.
+K the tangent stiffness at rest (N/m), M the lumped masses (kg), r the residual of the reduced
+trajectory (N). This error-transport equation is solved in a small space W = [Phi, Psi]: the
+run's basis Phi and n_enrich directions Psi that the residual excites. So the estimate has the
+out-of-span error (the part of the truth the basis cannot carry) and the in-span error it feeds
+back through the coupling Phi^T K Psi, with their dynamic (resonant) amplification: a static
+compliance misses both.
 
-Per frame: est_j = 100 sqrt((C_s |e_s,j|)^2 + (C_t e_t,j)^2) / |u_j| (percent; |.| the Euclidean
-norm over all DOFs; frames with u_j = 0 skipped); for the run: percent = sqrt(mean_j est_j^2), the
-average of the paper's Eq. 24 RMSE that it estimates. (C_s, C_t) = CALIBRATION.
+1. Residual at the field frames j (times t_j, s): the CPM bond histories (incremental shear,
+   damage kappa) are replayed at frame resolution along the reduced trajectory, one full-order
+   force f_j = f(u_j, history_j) [3N] (N) per frame (prescribed DOFs of the shear increment one
+   reduced step ahead, as the integrator's force sees them). An undamped Galerkin run accelerates
+   with M Phi qddot = P f_j, P = M Phi M_q^-1 Phi^T (M_q = Phi^T M Phi), so the full-order
+   equation is violated by r_j = (I - P) f_j on the free DOFs; Phi^T r_j = 0, and r_j = 0 for a
+   basis spanning every free DOF. No acceleration has to be differentiated.
+2. Enrichment: Psi = the first n_enrich left singular vectors of the frames' quasi-static error
+   shapes D^-1 r_j (D the 3x3 sphere blocks of K, `block_jacobi`), made M-orthogonal to Phi and
+   M-orthonormal.
+3. Transport: the eigenpairs (omega_i, v_i) of (W^T K W, W^T M W) (m + n_enrich Jacobian-vector
+   products), and per mode the exact response of y_i'' + omega_i^2 y_i = v_i^T W^T r(t) with r
+   linear in time between evaluated frames, from rest; e_j = W V y(t_j).
 
-Cost: one full-order force evaluation per evaluated frame, plus (once per run) up to CG_ITERATIONS
-(alpha), m (reduced modes, k > 1 only) and 3 x (colours) (D, once per model) linearised evaluations.
-`frame_stride` thins the frames (the error in between is interpolated) to stay under a fraction
-of the run (`frame_stride_for_budget`).
+Per frame: est_j = 100 CALIBRATION |e_j| / |u_j| (percent; |.| the Euclidean norm over all DOFs;
+frames with u_j = 0 skipped); for the run: percent = sqrt(mean_j est_j^2), the paper's Eq. 24
+RMSE that it estimates. The time step (k > 1) is not modelled (on the shipped runs its share is
+small: docs/rom-accuracy.md).
+
+Cost: one full-order force evaluation per evaluated frame and m + n_enrich linearised evaluations
+per run, plus 3 x (colours) linearised evaluations once per model (D). `frame_stride` thins the
+evaluated frames (the residual in between is interpolated) to stay under a fraction of the run
+(`frame_stride_for_budget`).
 Units: SI (m, s, kg, N); results in percent.
 """
 from __future__ import annotations
 
-import functools
 import math
 
 import jax
 import jax.numpy as jnp
 import numpy as np
+import scipy.linalg
 
 from ..dem import dynamics as dy
 from . import rom
 
-__all__ = ["CALIBRATION", "error_estimate", "frame_stride_for_budget", "frame_terms", "block_jacobi", "reduced_modes",
-           "dephasing", "leapfrog_frequency"]
+__all__ = ["CALIBRATION", "N_ENRICH", "error_estimate", "frame_stride_for_budget", "block_jacobi", "enrichment",
+           "modal_response", "transported_error"]
 
-# Calibration (C_s, C_t), dimensionless, fitted once by least squares of log(estimate / true Eq. 24 RMSE)
-# (Nelder-Mead on log C) over 62 reduced runs of the 489-sphere test block (tests/conftest.py:
-# face y = -0.05 m fixed, face y = +0.05 m driven along z by A sin(2 pi f t), f = 2.5 kHz and
-# 12 kHz (its first bending mode), A = 2e-6 .. 2e-4 m, sudden and ramped starts, eps_crack_onset
-# 1e-4 (damaging) and 1e-2 (elastic), snapshot damping 0.3 and 0, snapshots at the run's and at
-# another frequency, 1000 .. 4000 steps; 3 .. 80 modes; k = 1 and the stable step multiple).
-# True RMSE 0.29 % .. 154 %: Spearman 0.93, 59 of 62 within a factor 3 (worst: 3-mode resonant
-# damaging runs, 150 % estimated as 46 %; a ramped 10-mode run, 0.97 % as 3.3 %). On the app's
-# beam (1988 spheres) it reads 100 .. 140 % runs as 18 .. 51 %: low by 2.2 .. 8 (commit message).
-# Checked on the shipped experiments (benchmarks/error_estimate.py on the results of
-# beam_vibration, beam_vibration_elastic, plate_density_sweep_elastic, 32 reduced cases) it does NOT
-# hold: 3 of 32 within a factor 3, Spearman -0.46 (the elastic plate's 0.65 % runs read 34-47 %,
-# the resonant damaging beam's 100-144 % runs read 12-33 %); only the beam's k = 2 runs are close
-# (0.9-1.7x). Experimental until recalibrated on those setups (NOTES.md, issue 16).
-# The fit had a third term for the driven face's lead of k - 1 base steps at k > 1 (coefficient
-# 1.0); the integrator now keeps that lead at one base step (`dy.prescribed_motion`), so the term
-# and the error it modelled are gone. Scripts, logs: /work/scratch/est/ (cases2.py, eval3.py, fit2.py).
-# The block-Jacobi stiffness of a sphere whose bonds have mean damage omega is scaled by
-# max(1 - omega, DAMAGE_FLOOR) (secant softening; a fully broken sphere counts 20 times softer).
-DAMAGE_FLOOR = 0.05
-# Conjugate-gradient iterations (at most) of the global-compliance factor (`_compliance_factor`).
-CG_ITERATIONS = 100
-# Dynamic compliance (K - w^2 M)^-1 at the load frequency instead of K^-1: off; on the calibration set
-# it blew up for runs driven at an eigenfrequency (factor 30 over), see the commit message.
-DYNAMIC = False
-CALIBRATION = (1.44, 0.120)  # (C_s, C_t)
+# Factor on the transported error (dimensionless). 1: the equation above as it stands; checked (not
+# fitted) on the shipped experiments, see docs/rom-accuracy.md and benchmarks/error_estimate.py.
+CALIBRATION = 1.0
+# Directions of the enrichment Psi beyond the basis.
+N_ENRICH = 20
+# Enrichment directions (unit vectors) whose squared M-norm after the projection off Phi falls below
+# this fraction of the largest DOF mass are dropped: they lay in span(Phi) (a basis of every free DOF).
+RANK_TOL = 1e-8
+# Columns per compiled stiffness evaluation, frames per compiled replay (shapes padded to these).
+COLUMN_CHUNK = 32
+FRAME_CHUNK = 64
+# Cost of one linearised force evaluation (JVP) in full-order force evaluations (measured on the beam).
+JVP_COST = 2.0
+# Fewest frames at which the residual is evaluated (the transport needs its time course).
+MIN_FRAMES = 30
 
 
 def _greedy_colouring(n: int, i: np.ndarray, j: np.ndarray) -> np.ndarray:
@@ -166,150 +160,139 @@ def _rest_stiffness(model):
 
 
 @jax.jit
-def _residual_terms(model, rmap, forces, damage, jacobi_inv, psi):
-    """Per frame: [|r_j| N, |D^-1 r_j| m, |f_j| N] of r_j = (I - M Phi M_q^-1 Phi^T) f_j on the free
-    DOFs, and the modal accelerations psi^T Phi^T f_j [F, m] (m/s^2 per unit modal mass)."""
-    def one(x):
-        f, omega = x
-        f = jnp.where(model.free, f, 0.0)
-        r, fq = _residual(model, rmap, f)
-        soft = 1.0 / jnp.maximum(1.0 - omega, DAMAGE_FLOOR)  # damaged spheres are softer
-        e = (soft[:, None] * jnp.einsum("sab,sb->sa", jacobi_inv, r.reshape(-1, 3))).reshape(-1)
-        return jnp.stack([jnp.linalg.norm(r), jnp.linalg.norm(e), jnp.linalg.norm(f)]), psi.T @ fq
-
-    return jax.lax.map(one, (forces, damage))
+def _stiffness_chunk(model, columns):
+    """K c (N) for each row c [COLUMN_CHUNK, 3N] of columns, K the tangent at rest."""
+    return jax.vmap(_rest_stiffness(model))(columns)
 
 
-@functools.partial(jax.jit, static_argnames=("iterations", "dynamic"))
-def _compliance_factor(model, rmap, force, jacobi_inv, iterations, dynamic):
-    """alpha = |(K - w^2 M)^-1 r| / |D^-1 r| (dimensionless) for the residual r = (I - P) f of one
-    frame's force f [3N] (N): how much the global (dynamic) compliance of the free DOFs at the
-    fastest load frequency w (rad/s; 0 without sine loads or with dynamic=False) exceeds the
-    block-Jacobi one. BiCGSTAB preconditioned by D^-1, `iterations` at most, on the tangent at rest."""
-    kop = _rest_stiffness(model)
-    free, m = model.free, model.dof_masses()
-    freq = model.loads.sine_frequency
-    w = 2 * jnp.pi * (jnp.max(freq, initial=0.0) if dynamic else 0.0)
-    r, _ = _residual(model, rmap, force)
-
-    def precond(x):
-        return jnp.einsum("sab,sb->sa", jacobi_inv, x.reshape(-1, 3)).reshape(-1)
-
-    def op(x):
-        return kop(x) - jnp.where(free, w * w * m * x, 0.0)
-
-    e, _ = jax.scipy.sparse.linalg.bicgstab(op, r, M=precond, tol=1e-3, maxiter=iterations)
-    return jnp.linalg.norm(e) / jnp.maximum(jnp.linalg.norm(precond(r)), 1e-300)
+def _stiffness_columns(model, columns):
+    """K c (N) [C, 3N] for each row c [3N] of columns [C, 3N], K the tangent at rest, COLUMN_CHUNK at
+    a time (bounded memory; one compiled shape per model, whatever C)."""
+    columns = np.asarray(columns)
+    n = columns.shape[0]
+    padded = np.zeros((-(-n // COLUMN_CHUNK) * COLUMN_CHUNK, columns.shape[1]))
+    padded[:n] = columns
+    out = [np.asarray(_stiffness_chunk(model, jnp.asarray(padded[i: i + COLUMN_CHUNK])))
+           for i in range(0, padded.shape[0], COLUMN_CHUNK)]
+    return np.concatenate(out)[:n]
 
 
-def reduced_modes(model: dy.Model, rmap) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(omega [m] rad/s, psi [m, m], |Phi psi_i| [m]): eigenpairs of (Phi^T K Phi, M_q) at rest,
-    psi M_q-orthonormal (1/sqrt(kg)), and the Euclidean norm of each mode's displacement field.
-    Phi^T K Phi from `rom.reduced_stiffness` (m Jacobian-vector products)."""
-    kr = np.asarray(rom.reduced_stiffness(model, rmap))
-    lower_inv = np.linalg.inv(np.linalg.cholesky(np.asarray(rmap.mass)))
-    w2, y = np.linalg.eigh(lower_inv @ kr @ lower_inv.T)
-    psi = lower_inv.T @ y
-    return np.sqrt(np.maximum(w2, 0.0)), psi, np.linalg.norm(np.asarray(rmap.basis) @ psi, axis=0)
+def frame_stride_for_budget(n_frames: int, n_run_steps: int, budget: float = 0.15,
+                            force_cost_ratio: float = 1.0, n_modes: int = 0, n_enrich: int = N_ENRICH) -> int:
+    """Smallest frame stride s with the estimate's cost under `budget` x the run's n_run_steps
+    steps: (n_frames / s) frame forces plus JVP_COST x (n_modes + n_enrich) linearised evaluations
+    (the transport's stiffness), in full-order force evaluations; force_cost_ratio: cost of one
+    full-order force evaluation in units of one step of the run (1 for Galerkin runs, > 1 for
+    hyper-reduced ones). At least MIN_FRAMES frames are evaluated (the transport needs the
+    residual's time course), whatever the budget."""
+    allowed = budget * n_run_steps / max(force_cost_ratio, 1e-12) - JVP_COST * (n_modes + n_enrich)
+    return max(1, min(int(math.ceil(n_frames / max(allowed, 1.0))), max(1, n_frames // MIN_FRAMES)))
 
 
 @jax.jit
-def _stiffness_columns(model, columns):
-    """K c (N) for each row c [3N] of columns, K the tangent at rest, 32 at a time (bounded memory)."""
-    return jax.lax.map(_rest_stiffness(model), columns, batch_size=32)
+def _frame_residuals(model, rmap, fields, steps):
+    """Residuals r_j = (I - M Phi M_q^-1 Phi^T) f_j [F, 3N] (N, free DOFs) of the frames (fields
+    [F, 3N] m at base steps `steps` [F]), f_j the full-order internal force of the replay."""
+    forces, _ = _replay(model, fields, steps)
+    return jax.lax.map(lambda f: _residual(model, rmap, f)[0], forces)
 
 
-def leapfrog_frequency(omega, h):
-    """Frequency (rad/s) at which leapfrog with step h (s) carries an oscillator of omega (rad/s):
-    (2/h) asin(omega h / 2), capped at its stability limit pi / h."""
-    return 2.0 / h * np.arcsin(np.minimum(0.5 * np.asarray(omega) * h, 1.0))
+def enrichment(model: dy.Model, rmap, residuals, jacobi_inv, n: int = N_ENRICH) -> np.ndarray:
+    """Psi [3N, n'] (1/sqrt(kg)), n' <= n: the first n left singular vectors of the quasi-static
+    error shapes D^-1 r_j of the residuals [F, 3N] (N), made M-orthogonal to the basis and
+    M-orthonormal (Psi^T M Psi = I). Directions the residual does not reach are dropped."""
+    n_frames = residuals.shape[0]
+    shapes = np.einsum("sab,fsb->fsa", np.asarray(jacobi_inv), np.asarray(residuals).reshape(n_frames, -1, 3))
+    u, s, _ = np.linalg.svd(shapes.reshape(n_frames, -1).T, full_matrices=False)
+    if s.size == 0 or s[0] == 0.0:
+        return np.zeros((residuals.shape[1], 0))
+    u = u[:, : min(n, int(np.sum(s > RANK_TOL * s[0])))]
+    phi, m = np.asarray(rmap.basis), np.asarray(model.dof_masses())
+    u = u - phi @ (np.asarray(rmap.mass_inv) @ (phi.T @ (m[:, None] * u)))
+    w, v = np.linalg.eigh(u.T @ (m[:, None] * u))  # M-orthonormalise, dropping what lay in span(Phi)
+    keep = w > RANK_TOL * m.max()  # the columns had unit Euclidean norm, so M-norm^2 <= max mass
+    return u @ (v[:, keep] / np.sqrt(w[keep]))
 
 
-def dephasing(omega, shape_norm, modal_acc, times, k: int, dt: float) -> np.ndarray:
-    """Displacement error (m) per frame [F] from the time step: a mode oscillating freely at omega_i
-    runs at leapfrog_frequency(omega_i, k dt) in the reduced run and at that of dt in the full
-    one, so its free-vibration amplitude A_i dephases by eps_i t, the error growing as
-    A_i min(eps_i t, sqrt 2) (sqrt 2: the RMS of a fully dephased oscillation). A_i(t) is sqrt 2
-    times the running RMS of |modal acceleration| / omega_i^2 (the inertial, i.e. free, part of
-    the modal coordinate; the quasi-static part does not dephase). Modes combine in quadrature."""
-    omega = np.asarray(omega)
-    eps = np.abs(leapfrog_frequency(omega, k * dt) - leapfrog_frequency(omega, dt))
-    free_amp = np.abs(np.asarray(modal_acc)) / np.maximum(omega, 1e-300)[None, :] ** 2
-    run = np.sqrt(2.0 * np.cumsum(free_amp ** 2, axis=0) / np.arange(1, free_amp.shape[0] + 1)[:, None])
-    growth = np.minimum(eps[None, :] * np.asarray(times)[:, None], np.sqrt(2.0))
-    return np.sqrt(np.sum((growth * run * np.asarray(shape_norm)[None, :]) ** 2, axis=1))
+def modal_response(omega, forcing, times) -> np.ndarray:
+    """y [F, n]: the exact response of y_i'' + omega_i^2 y_i = h_i(t) (omega [n] rad/s > 0) from rest
+    at t = 0, h linear in time between its values forcing [F, n] at times [F] (s, increasing, > 0)
+    and from 0 at t = 0 (the run starts at rest) to forcing[0]."""
+    omega = np.maximum(np.asarray(omega, float), 1e-300)
+    w2 = omega ** 2
+    y, v = np.zeros_like(omega), np.zeros_like(omega)
+    out = np.zeros((len(times), omega.size))
+    t_prev, h_prev = 0.0, np.zeros_like(omega)
+    for j, (t, h) in enumerate(zip(np.asarray(times, float), np.asarray(forcing, float))):
+        tau = t - t_prev
+        if tau > 0:  # y = (a + b s) / w^2 + C cos(w s) + D sin(w s) on the interval, s = time since t_prev
+            a, b = h_prev, (h - h_prev) / tau
+            c0, d0 = y - a / w2, (v - b / w2) / omega
+            cos, sin = np.cos(omega * tau), np.sin(omega * tau)
+            y, v = (a + b * tau) / w2 + c0 * cos + d0 * sin, b / w2 + omega * (d0 * cos - c0 * sin)
+        out[j] = y
+        t_prev, h_prev = t, h
+    return out
 
 
-def frame_terms(model: dy.Model, rmap, fields, field_steps, k: int, jacobi_inv=None, modes=None, soften=True,
-                cg_iterations: int = CG_ITERATIONS, dynamic: bool = DYNAMIC):
-    """(spatial [F] m, temporal [F] m, residual norms [F, 3]) of the frames (fields [F, 3N] m at base
-    steps field_steps [F], reduced step k base steps): alpha |D_j^-1 r_j| (alpha from
-    `_compliance_factor` on the frame of the largest residual, 1 with cg_iterations = 0) and
-    `dephasing`; modes: an earlier `reduced_modes(model, rmap)`."""
-    fields = jnp.asarray(fields).reshape(len(field_steps), -1)
-    forces, damage = _replay(model, fields, jnp.asarray(field_steps, jnp.int64))
-    if not soften:
-        damage = jnp.zeros_like(damage)
-    jacobi_inv = block_jacobi(model) if jacobi_inv is None else jacobi_inv
-    if modes is None:  # k = 1: nothing dephases, the modes are not needed
-        m = rmap.basis.shape[1]
-        modes = reduced_modes(model, rmap) if k > 1 else (np.zeros(0), np.zeros((m, 0)), np.zeros(0))
-    omega, psi, shape_norm = modes
-    norms, acc = _residual_terms(model, rmap, forces, damage, jacobi_inv, jnp.asarray(psi))
-    norms = np.array(norms)
-    if cg_iterations > 0:  # global compliance, measured on the frame of the largest residual
-        j = int(np.argmax(norms[:, 1]))
-        alpha = _compliance_factor(model, rmap, forces[j], jacobi_inv, int(cg_iterations), bool(dynamic))
-        norms[:, 1] *= float(alpha)
-    temporal = dephasing(omega, shape_norm, np.asarray(acc), np.asarray(field_steps) * model.dt, k, model.dt)
-    return norms[:, 1], temporal, norms
-
-
-def frame_stride_for_budget(n_frames: int, n_run_steps: int, budget: float = 0.1,
-                            force_cost_ratio: float = 1.0) -> int:
-    """Smallest frame stride s with (n_frames / s) frame evaluations under `budget` x the run's
-    n_run_steps steps; force_cost_ratio: cost of one full-order force evaluation in units of one
-    step of the run (1 for Galerkin runs, > 1 for hyper-reduced ones)."""
-    allowed = max(1.0, budget * n_run_steps / max(force_cost_ratio, 1e-12))
-    return max(1, int(math.ceil(n_frames / allowed)))
+def transported_error(model: dy.Model, rmap, psi, residuals, residual_times, times) -> np.ndarray:
+    """|e(t_j)| [F] (m) at times [F] (s) of the error-transport equation M e'' + K e = r(t) in
+    W = [Phi, psi], K the tangent at rest, r the residuals [F', 3N] (N) at residual_times [F']
+    (a subset of times), linear in time in between."""
+    w = np.concatenate([np.asarray(rmap.basis), np.asarray(psi)], axis=1)
+    kw = _stiffness_columns(model, w.T) @ w
+    mw = w.T @ (np.asarray(model.dof_masses())[:, None] * w)
+    w2, v = scipy.linalg.eigh(0.5 * (kw + kw.T), mw)  # v^T mw v = I
+    forcing = np.asarray(residuals) @ (w @ v)
+    full = np.stack([np.interp(times, residual_times, forcing[:, i]) for i in range(forcing.shape[1])], axis=1)
+    y = modal_response(np.sqrt(np.maximum(w2, 0.0)), full, times)
+    gram = v.T @ (w.T @ w) @ v  # |W v y|^2 = y^T gram y
+    return np.sqrt(np.maximum(np.einsum("fi,ij,fj->f", y, gram, y), 0.0))
 
 
 def error_estimate(model: dy.Model, rmap, recording, *, k: int | None = None, frame_stride: int = 1,
-                   jacobi_inv=None, modes=None, cg_iterations: int = CG_ITERATIONS,
-                   calibration: tuple[float, float] | None = None) -> tuple[np.ndarray, float]:
-    """Estimated Eq. 24 error of a reduced run from its recording alone.
+                   jacobi_inv=None, n_enrich: int = N_ENRICH, calibration: float | None = None
+                   ) -> tuple[np.ndarray, float]:
+    """Estimated Eq. 24 error of a reduced run from its recording alone (the module docstring).
 
     Args:
         model: the full-order model the reduced run used (loads, bonds, material, dt).
         rmap: the run's `rom.ReducedMap` (basis Phi [3N, m], mass_inv); for a hyper-reduced run the
             ReducedMap of its basis (`rom.reduced_map(model, basis)`).
         recording: the run's `dy.Recording`; fields [F, 3N] (m) and field_steps [F] (base steps) are used.
-        k: the run's step multiple (default from recording.steps).
-        frame_stride: evaluate every frame_stride-th frame (the first and the last always), the error (m)
-            of the others interpolated linearly in time, then divided by their own |u|; see `frame_stride_for_budget`.
+        k: the run's step multiple (default from recording.steps); the replay's prescribed DOFs lead
+            by one base step at any k, so k only documents the run here.
+        frame_stride: evaluate the residual at every frame_stride-th frame (the first and the last
+            always), linear in time in between; see `frame_stride_for_budget`.
         jacobi_inv: `block_jacobi(model)` to reuse between runs of one model.
-        modes: `reduced_modes(model, rmap)` if already computed.
-        calibration: (C_s, C_t) (default CALIBRATION).
+        n_enrich: directions of the enrichment beyond the basis (`enrichment`).
+        calibration: factor on the transported error (default CALIBRATION).
 
     Returns:
         (per_frame [F] percent, percent): the estimated relative error of each field frame and the
         run's estimated Eq. 24 RMSE (percent), sqrt of the mean square over frames with u != 0.
     """
+    del k
     fields = np.asarray(recording.fields)
-    steps = np.asarray(recording.field_steps, np.int64)
     n_frames = fields.shape[0]
-    if k is None:
-        k = int(recording.steps[1] - recording.steps[0]) if len(recording.steps) > 1 else 1
-    c_s, c_t = CALIBRATION if calibration is None else calibration
+    fields = fields.reshape(n_frames, -1)
+    steps = np.asarray(recording.field_steps, np.int64)
+    scale = CALIBRATION if calibration is None else float(calibration)
     pick = np.unique(np.concatenate([np.arange(0, n_frames, max(1, int(frame_stride))), [n_frames - 1]]))
-    spatial, temporal, _ = frame_terms(model, rmap, fields[pick], steps[pick], k, jacobi_inv, modes,
-                                       cg_iterations=cg_iterations)
-    err2 = (c_s * spatial) ** 2 + (c_t * temporal) ** 2  # m^2, at the evaluated frames
-    if pick.size < n_frames:  # the error is smooth in time, |u| is not (zero crossings): interpolate the error
-        err2 = np.interp(steps, steps[pick], err2)
-    unorm = np.linalg.norm(fields.reshape(n_frames, -1), axis=1)
-    per_frame = 100.0 * np.sqrt(err2) / np.where(unorm > 0, unorm, 1.0) * (unorm > 0)
+    # Padded with the last frame to a multiple of FRAME_CHUNK (one compiled replay for most runs;
+    # the replay is causal, so the padding changes no earlier frame).
+    padded = np.concatenate([pick, np.full(-pick.size % FRAME_CHUNK, pick[-1])])
+    residuals = np.asarray(_frame_residuals(model, rmap, jnp.asarray(fields[padded]),
+                                            jnp.asarray(steps[padded])))[: pick.size]
+    jacobi_inv = block_jacobi(model) if jacobi_inv is None else jacobi_inv
+    psi = enrichment(model, rmap, residuals, jacobi_inv, n_enrich)
+    times = steps * float(model.dt)
+    if psi.shape[1] == 0:  # no residual at all: the reduced run is the full one
+        err = np.zeros(n_frames)
+    else:
+        err = transported_error(model, rmap, psi, residuals, times[pick], times)
+    unorm = np.linalg.norm(fields, axis=1)
     keep = unorm > 0
+    per_frame = np.where(keep, 100.0 * scale * err / np.where(keep, unorm, 1.0), 0.0)
     percent = float(np.sqrt(np.mean(per_frame[keep] ** 2))) if keep.any() else 0.0
     return per_frame, percent
-
