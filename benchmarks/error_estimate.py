@@ -6,7 +6,8 @@ can be checked too.
     .venv/bin/python benchmarks/error_estimate.py [--calibration=C] [--full-frames] RESULTS.h5 [RESULTS.h5 ...]
 
 Prints one row per reduced case (true RMSE, estimate, ratio, cost of the estimate vs the run, the
-frame stride of the app's budget) and the two measures of the issue: how many cases lie within a
+frame stride of the app's budget, 0 for a hyper-reduced case
+estimated from the plain case of its basis, `app.estimates.hyper_estimated_error`) and the two measures of the issue: how many cases lie within a
 factor 3, and the Spearman rank correlation of estimate and truth. --full-frames evaluates every
 field frame instead of the app's budget.
 """
@@ -21,6 +22,7 @@ import numpy as np
 import scipy.stats
 
 import jaxdem_pod  # noqa: F401  (float64)
+from jaxdem_pod.app import estimates
 from jaxdem_pod.app.build import build_setup
 from jaxdem_pod.app.config import parse_config
 from jaxdem_pod.reduced import estimate, rom
@@ -47,25 +49,34 @@ def main(paths, calibration=None, full_frames=False):
     for path in paths:
         cfg, found = cases(path)
         models = {}
-        for name, attrs, fields, field_steps, steps, modes in found:
+        plain = {}
+        # Plain reduced cases first: a hyper-reduced case's estimate builds on the plain case of its basis.
+        for name, attrs, fields, field_steps, steps, modes in sorted(found, key=lambda c: c[1]["kind"] != "reduced"):
             density = attrs.get("density")
-            if density not in models:
-                setup = build_setup(cfg, density=density, damping=0.0)
-                models[density] = (setup.model, estimate.block_jacobi(setup.model))
-            model, jac = models[density]
             k = int(attrs["k"])
-            rmap = rom.reduced_map(model, modes)
             rec = SimpleNamespace(fields=fields.reshape(fields.shape[0], -1), field_steps=field_steps, steps=steps * k)
-            # The app's budget; a hyper-reduced case's steps cost less than a full-order force (its ratio).
-            ratio = attrs.get("rom_step_cost_s", 0.0) / attrs["step_cost_s"] if attrs.get("step_cost_s") else 1.0
-            stride = 1 if full_frames else estimate.frame_stride_for_budget(fields.shape[0], steps.size, n_modes=modes.shape[1],
-                                                                            force_cost_ratio=max(ratio, 1.0))
+            partner = plain.get(name.replace("hrom", "rom", 1))
             t0 = time.perf_counter()
-            _, pct = estimate.error_estimate(model, rmap, rec, k=k, frame_stride=stride, jacobi_inv=jac,
-                                             calibration=calibration)
+            if attrs["kind"] == "hyper_reduced" and partner is not None:
+                _, est = estimates.hyper_estimated_error(partner, rec)
+                pct, stride = est["error_estimate_percent"], 0
+            else:
+                if density not in models:
+                    setup = build_setup(cfg, density=density, damping=0.0)
+                    models[density] = (setup.model, estimate.block_jacobi(setup.model))
+                model, jac = models[density]
+                rmap = rom.reduced_map(model, modes)
+                t0 = time.perf_counter()
+                stride = 1 if full_frames else estimate.frame_stride_for_budget(fields.shape[0], steps.size,
+                                                                                n_modes=modes.shape[1])
+                per_frame, pct = estimate.error_estimate(model, rmap, rec, k=k, frame_stride=stride, jacobi_inv=jac,
+                                                         calibration=calibration)
+                plain[name] = SimpleNamespace(fields=rec.fields, field_steps=field_steps, error_estimate=per_frame,
+                                              attrs={"error_estimate_percent": pct})
             cost = time.perf_counter() - t0
             rows.append((f"{cfg.name}:{name}", k, attrs["rmse_percent"], pct, stride,
                          cost / max(attrs["wall_time_s"], 1e-9)))
+            print(*rows[-1], flush=True)
     print("| case | k | true RMSE % | estimate % | estimate / true | frame stride | estimate time / run wall |")
     print("|---|---|---|---|---|---|---|")
     for name, k, true, est, stride, cost in rows:

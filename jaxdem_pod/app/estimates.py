@@ -26,3 +26,27 @@ def estimated_error(model: dy.Model, rmap, recording: dy.Recording, k: int, *, j
     per_frame, percent = estimate.error_estimate(model, rmap, recording, k=k, frame_stride=stride, jacobi_inv=jacobi)
     return per_frame, {"error_estimate_percent": percent, "error_estimate_frame_stride": stride,
                        "error_estimate_time_s": time.perf_counter() - t0}
+
+
+def hyper_estimated_error(plain, recording: dy.Recording) -> tuple[np.ndarray, dict]:
+    """(error_estimate [frames] %, attrs) of a hyper-reduced run from the plain reduced case of the
+    same basis (`plain`: its results case, with its own error_estimate): per frame, the plain
+    run's estimate and the hyper-reduced run's own deviation from the plain run (relative to its
+    |u|) in quadrature. Neither needs a full-order run; a full-order residual per frame would cost
+    more than the hyper-reduced run itself (its steps are rom_step / hrom_step times cheaper).
+    Frames the plain run did not store count its estimate's RMS."""
+    t0 = time.perf_counter()
+    fields = np.asarray(recording.fields).reshape(recording.fields.shape[0], -1)
+    plain_fields = np.asarray(plain.fields).reshape(plain.fields.shape[0], -1)
+    _, ia, ib = np.intersect1d(recording.field_steps, plain.field_steps, return_indices=True)
+    unorm = np.linalg.norm(fields, axis=1)
+    keep = unorm > 0
+    plain_est = np.full(fields.shape[0], float(plain.attrs["error_estimate_percent"]))
+    plain_est[ia] = np.asarray(plain.error_estimate)[ib]
+    deviation = np.zeros(fields.shape[0])
+    deviation[ia] = np.linalg.norm(fields[ia] - plain_fields[ib], axis=1)
+    deviation = np.where(keep, 100.0 * deviation / np.where(keep, unorm, 1.0), 0.0)
+    per_frame = np.where(keep, np.hypot(plain_est, deviation), 0.0)
+    percent = float(np.sqrt(np.mean(per_frame[keep] ** 2))) if keep.any() else 0.0
+    return per_frame, {"error_estimate_percent": percent, "error_estimate_frame_stride": 0,
+                       "error_estimate_time_s": time.perf_counter() - t0}

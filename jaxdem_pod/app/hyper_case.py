@@ -12,7 +12,7 @@ import numpy as np
 from ..dem import dynamics as dy
 from ..reduced import hyper, pod, rom
 from . import metrics
-from .estimates import estimated_error
+from .estimates import estimated_error, hyper_estimated_error
 from .build import reduced_step
 from .experiments import Context, case_result
 
@@ -65,9 +65,13 @@ def run_hyper_reduced(ctx: Context, name: str, model: dy.Model, probe: int, reco
         attrs["rmse_vs_rom_percent"] = metrics.rmse_on_shared_steps(plain, rec)[0]
     if plain is not None:
         attrs["rom_step_cost_s"] = plain.wall_time_s / (n_steps // plain.attrs["k"])
-    # The estimate's full-order forces cost rom_step / hrom_step hyper-reduced steps each.
-    ratio = attrs["rom_step_cost_s"] / attrs["step_cost_s"] if plain is not None and attrs["step_cost_s"] else 1.0
-    per_frame, est = estimated_error(model, rmap, rec, k, jacobi=jacobi, force_cost_ratio=ratio)
+    # The plain run's estimate and this run's deviation from it (`hyper_estimated_error`); without a
+    # plain run, the residual at the frames the budget allows (each full-order force costs
+    # rom_step / hrom_step hyper-reduced steps).
+    if plain is not None and plain.error_estimate is not None:
+        per_frame, est = hyper_estimated_error(plain, rec)
+    else:
+        per_frame, est = estimated_error(model, rmap, rec, k, jacobi=jacobi)
     attrs.update(est)
     extra = {"sampled_slots": sampling.slots, "weights": sampling.weights}
     units = {"extra/sampled_slots": "1", "extra/weights": "1"}

@@ -40,6 +40,7 @@ Units: SI (m, s, kg, N); results in percent.
 """
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import jax
@@ -117,10 +118,10 @@ def block_jacobi(model: dy.Model) -> jax.Array:
 
 @jax.jit
 def _replay(model, fields, steps):
-    """Internal forces [F, 3N] (N) and mean bond damage per sphere [F, N] at the frames (fields
-    [F, 3N] m at base steps `steps` [F]) with the bond histories replayed from rest along the
-    frames; prescribed DOFs of the shear increment one base step ahead, as the integrator's
-    force sees them at any step multiple (`dy.prescribed_motion`)."""
+    """Internal forces [F, 3N] (N) at the frames (fields [F, 3N] m at base steps `steps` [F]) with
+    the bond histories replayed from rest along the frames, and the (bond, contact) histories
+    after the last frame; prescribed DOFs of the shear increment one base step ahead, as the
+    integrator's force sees them at any step multiple (`dy.prescribed_motion`)."""
     cmap = dy.full_map(model)
     state0 = dy.initial_state(model, cmap)
     free = model.free
@@ -134,13 +135,13 @@ def _replay(model, fields, steps):
         s = shear_path(u, n)
         span = jnp.maximum(n - n_prev, 1) * model.dt
         f, bonds, contacts, _ = dy.internal_force(model, u, (s - s_prev) / span, span, bonds, contacts, n)
-        return (bonds, contacts, s, n), (f, dy.sphere_damage(model, bonds))
+        return (bonds, contacts, s, n), f
 
     # Before the first frame: at rest at step 0 (no prescribed increment yet: s = u_p(0) = 0).
     s0 = jnp.zeros_like(fields[0])
     carry = (state0.bonds, state0.contacts, s0, jnp.asarray(0, steps.dtype))
-    _, (forces, damage) = jax.lax.scan(body, carry, (fields, steps))
-    return forces, damage
+    (bonds, contacts, _, _), forces = jax.lax.scan(body, carry, (fields, steps))
+    return forces, (bonds, contacts)
 
 
 def _residual(model, rmap, f):
@@ -151,28 +152,33 @@ def _residual(model, rmap, f):
     return jnp.where(model.free, f - model.dof_masses() * (rmap.basis @ (rmap.mass_inv @ fq)), 0.0), fq
 
 
-def _rest_stiffness(model):
-    """The tangent stiffness operator u -> K u (N) of the free DOFs at rest (`rom.stiffness_operator`)."""
+def _rest_stiffness(model, histories=None):
+    """The tangent stiffness operator u -> K u (N) of the free DOFs at zero displacement
+    (`rom.stiffness_operator`), with the bonds as built or with given (bond, contact) histories
+    (damage kappa, shear): the secant stiffness of a damaged specimen."""
     cmap = dy.full_map(model)
     state = dy.initial_state(model, cmap)
+    if histories is not None:
+        state = dataclasses.replace(state, bonds=histories[0], contacts=histories[1])
     u, v, _ = dy.force_inputs(model, cmap, state)
     return rom.stiffness_operator(model, state, u, v, model.dt)
 
 
 @jax.jit
-def _stiffness_chunk(model, columns):
-    """K c (N) for each row c [COLUMN_CHUNK, 3N] of columns, K the tangent at rest."""
-    return jax.vmap(_rest_stiffness(model))(columns)
+def _stiffness_chunk(model, histories, columns):
+    """K c (N) for each row c [COLUMN_CHUNK, 3N] of columns, K of `_rest_stiffness`."""
+    return jax.vmap(_rest_stiffness(model, histories))(columns)
 
 
-def _stiffness_columns(model, columns):
-    """K c (N) [C, 3N] for each row c [3N] of columns [C, 3N], K the tangent at rest, COLUMN_CHUNK at
-    a time (bounded memory; one compiled shape per model, whatever C)."""
+def _stiffness_columns(model, columns, histories=None):
+    """K c (N) [C, 3N] for each row c [3N] of columns [C, 3N], K of `_rest_stiffness` (at rest, or
+    with the given histories), COLUMN_CHUNK at a time (bounded memory; one compiled shape per
+    model, whatever C)."""
     columns = np.asarray(columns)
     n = columns.shape[0]
     padded = np.zeros((-(-n // COLUMN_CHUNK) * COLUMN_CHUNK, columns.shape[1]))
     padded[:n] = columns
-    out = [np.asarray(_stiffness_chunk(model, jnp.asarray(padded[i: i + COLUMN_CHUNK])))
+    out = [np.asarray(_stiffness_chunk(model, histories, jnp.asarray(padded[i: i + COLUMN_CHUNK])))
            for i in range(0, padded.shape[0], COLUMN_CHUNK)]
     return np.concatenate(out)[:n]
 
@@ -192,9 +198,10 @@ def frame_stride_for_budget(n_frames: int, n_run_steps: int, budget: float = 0.1
 @jax.jit
 def _frame_residuals(model, rmap, fields, steps):
     """Residuals r_j = (I - M Phi M_q^-1 Phi^T) f_j [F, 3N] (N, free DOFs) of the frames (fields
-    [F, 3N] m at base steps `steps` [F]), f_j the full-order internal force of the replay."""
-    forces, _ = _replay(model, fields, steps)
-    return jax.lax.map(lambda f: _residual(model, rmap, f)[0], forces)
+    [F, 3N] m at base steps `steps` [F]), f_j the full-order internal force of the replay, and the
+    replay's (bond, contact) histories after the last frame."""
+    forces, histories = _replay(model, fields, steps)
+    return jax.lax.map(lambda f: _residual(model, rmap, f)[0], forces), histories
 
 
 def enrichment(model: dy.Model, rmap, residuals, jacobi_inv, n: int = N_ENRICH) -> np.ndarray:
@@ -235,12 +242,13 @@ def modal_response(omega, forcing, times) -> np.ndarray:
     return out
 
 
-def transported_error(model: dy.Model, rmap, psi, residuals, residual_times, times) -> np.ndarray:
+def transported_error(model: dy.Model, rmap, psi, residuals, residual_times, times, histories=None) -> np.ndarray:
     """|e(t_j)| [F] (m) at times [F] (s) of the error-transport equation M e'' + K e = r(t) in
-    W = [Phi, psi], K the tangent at rest, r the residuals [F', 3N] (N) at residual_times [F']
-    (a subset of times), linear in time in between."""
+    W = [Phi, psi], K the stiffness of `_rest_stiffness` (at rest, or with the given bond
+    histories), r the residuals [F', 3N] (N) at residual_times [F'] (a subset of times), linear
+    in time in between."""
     w = np.concatenate([np.asarray(rmap.basis), np.asarray(psi)], axis=1)
-    kw = _stiffness_columns(model, w.T) @ w
+    kw = _stiffness_columns(model, w.T, histories) @ w
     mw = w.T @ (np.asarray(model.dof_masses())[:, None] * w)
     w2, v = scipy.linalg.eigh(0.5 * (kw + kw.T), mw)  # v^T mw v = I
     forcing = np.asarray(residuals) @ (w @ v)
@@ -282,15 +290,15 @@ def error_estimate(model: dy.Model, rmap, recording, *, k: int | None = None, fr
     # Padded with the last frame to a multiple of FRAME_CHUNK (one compiled replay for most runs;
     # the replay is causal, so the padding changes no earlier frame).
     padded = np.concatenate([pick, np.full(-pick.size % FRAME_CHUNK, pick[-1])])
-    residuals = np.asarray(_frame_residuals(model, rmap, jnp.asarray(fields[padded]),
-                                            jnp.asarray(steps[padded])))[: pick.size]
+    residuals, histories = _frame_residuals(model, rmap, jnp.asarray(fields[padded]), jnp.asarray(steps[padded]))
+    residuals = np.asarray(residuals)[: pick.size]
     jacobi_inv = block_jacobi(model) if jacobi_inv is None else jacobi_inv
     psi = enrichment(model, rmap, residuals, jacobi_inv, n_enrich)
     times = steps * float(model.dt)
     if psi.shape[1] == 0:  # no residual at all: the reduced run is the full one
         err = np.zeros(n_frames)
     else:
-        err = transported_error(model, rmap, psi, residuals, times[pick], times)
+        err = transported_error(model, rmap, psi, residuals, times[pick], times, histories)
     unorm = np.linalg.norm(fields, axis=1)
     keep = unorm > 0
     per_frame = np.where(keep, 100.0 * scale * err / np.where(keep, unorm, 1.0), 0.0)
