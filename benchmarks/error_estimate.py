@@ -5,11 +5,12 @@ can be checked too.
 
     .venv/bin/python benchmarks/error_estimate.py [--calibration=C] [--full-frames] RESULTS.h5 [RESULTS.h5 ...]
 
-Prints one row per reduced case (true RMSE, estimate, ratio, cost of the estimate vs the run, the
-frame stride of the app's budget, 0 for a hyper-reduced case
-estimated from the plain case of its basis, `app.estimates.hyper_estimated_error`) and the two measures of the issue: how many cases lie within a
-factor 3, and the Spearman rank correlation of estimate and truth. --full-frames evaluates every
-field frame instead of the app's budget.
+Prints one row per reduced case as it goes (name, k, true RMSE %, estimate %, frame stride, cost
+of the estimate / the run's wall time), then a table with the ratio and the two measures of the
+issue: how many cases lie within a factor 3, and the Spearman rank correlation of estimate and
+truth. The frame stride is the app's budget (`estimate.frame_stride_for_budget`; --full-frames:
+every field frame); 0 marks a hyper-reduced case, estimated from the plain case of its basis
+(`app.estimates.hyper_estimated_error`).
 """
 from __future__ import annotations
 

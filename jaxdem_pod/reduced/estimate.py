@@ -1,13 +1,16 @@
 """A-posteriori error estimate of a reduced (Galerkin POD) run from its stored field frames alone.
 
 No full-order run is needed. The error e = u - u_r of the reduced run u_r against the full-order
-solution u obeys, to first order, the full-order equation of motion linearised about rest and
-driven by the force the basis cannot carry:
+solution u obeys, to first order, the full-order equation of motion linearised about the
+specimen's state and driven by the force the basis cannot carry:
 
     M e'' + K e = r(t),    e(0) = e'(0) = 0,
 
-K the tangent stiffness at rest (N/m), M the lumped masses (kg), r the residual of the reduced
-trajectory (N). This error-transport equation is solved in a small space W = [Phi, Psi]: the
+K the tangent stiffness at zero displacement with the bond histories the replay (1.) reaches at
+the end of the run (N/m): the rest stiffness for an elastic run, the secant stiffness of the
+damaged specimen otherwise (damage lowers its frequencies towards the drive, and the error's
+resonant growth with them; at rest the default beam's error came out 3x lower). M the lumped
+masses (kg), r the residual of the reduced trajectory (N). This error-transport equation is solved in a small space W = [Phi, Psi]: the
 run's basis Phi and n_enrich directions Psi that the residual excites. So the estimate has the
 out-of-span error (the part of the truth the basis cannot carry) and the in-span error it feeds
 back through the coupling Phi^T K Psi, with their dynamic (resonant) amplification: a static
@@ -31,6 +34,9 @@ Per frame: est_j = 100 CALIBRATION |e_j| / |u_j| (percent; |.| the Euclidean nor
 frames with u_j = 0 skipped); for the run: percent = sqrt(mean_j est_j^2), the paper's Eq. 24
 RMSE that it estimates. The time step (k > 1) is not modelled (on the shipped runs its share is
 small: docs/rom-accuracy.md).
+
+Hyper-reduced runs: `app.estimates.hyper_estimated_error` (the plain run's estimate and the
+deviation from it), as a full-order force per frame costs more than such a run.
 
 Cost: one full-order force evaluation per evaluated frame and m + n_enrich linearised evaluations
 per run, plus 3 x (colours) linearised evaluations once per model (D). `frame_stride` thins the
