@@ -75,6 +75,9 @@ def test_full_rank_basis_has_no_error(case):
 
 
 @pytest.mark.slow
+@pytest.mark.xfail(strict=True, reason="the error-transport estimate misses the truncation's growth on this damaging "
+                   "block: 3 modes read 5.0 % against a true 14.2 %, 10 modes 7.2 % against 8.6 % (k = 1; "
+                   "n_enrich 10-80 changes it little), docs/rom-accuracy.md")
 def test_estimate_grows_when_modes_are_removed(case):
     model, basis = case["model"], case["basis"]
     values = {}

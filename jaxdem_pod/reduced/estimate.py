@@ -216,10 +216,14 @@ def enrichment(model: dy.Model, rmap, residuals, jacobi_inv, n: int = N_ENRICH) 
     M-orthonormal (Psi^T M Psi = I). Directions the residual does not reach are dropped."""
     n_frames = residuals.shape[0]
     shapes = np.einsum("sab,fsb->fsa", np.asarray(jacobi_inv), np.asarray(residuals).reshape(n_frames, -1, 3))
-    u, s, _ = np.linalg.svd(shapes.reshape(n_frames, -1).T, full_matrices=False)
-    if s.size == 0 or s[0] == 0.0:
+    shapes = shapes.reshape(n_frames, -1)
+    # Left singular vectors by the method of snapshots (eigenpairs of the [F, F] Gram matrix: F << 3N).
+    s2, vec = np.linalg.eigh(shapes @ shapes.T)
+    s2, vec = s2[::-1], vec[:, ::-1]
+    if s2.size == 0 or s2[0] <= 0.0:
         return np.zeros((residuals.shape[1], 0))
-    u = u[:, : min(n, int(np.sum(s > RANK_TOL * s[0])))]
+    top = min(n, int(np.sum(s2 > (RANK_TOL * 1e-4) * s2[0])))  # squared values: the SVD's RANK_TOL x 1e-2
+    u = shapes.T @ (vec[:, :top] / np.sqrt(s2[:top]))
     phi, m = np.asarray(rmap.basis), np.asarray(model.dof_masses())
     u = u - phi @ (np.asarray(rmap.mass_inv) @ (phi.T @ (m[:, None] * u)))
     w, v = np.linalg.eigh(u.T @ (m[:, None] * u))  # M-orthonormalise, dropping what lay in span(Phi)
