@@ -222,7 +222,8 @@ def enrichment(model: dy.Model, rmap, residuals, jacobi_inv, n: int = N_ENRICH) 
     s2, vec = s2[::-1], vec[:, ::-1]
     if s2.size == 0 or s2[0] <= 0.0:
         return np.zeros((residuals.shape[1], 0))
-    top = min(n, int(np.sum(s2 > (RANK_TOL * 1e-4) * s2[0])))  # squared values: the SVD's RANK_TOL x 1e-2
+    # Squared values below 1e-12 of the largest (singular values below 1e-6) are round-off of the Gram matrix.
+    top = min(n, int(np.sum(s2 > (RANK_TOL * 1e-4) * s2[0])))
     u = shapes.T @ (vec[:, :top] / np.sqrt(s2[:top]))
     phi, m = np.asarray(rmap.basis), np.asarray(model.dof_masses())
     u = u - phi @ (np.asarray(rmap.mass_inv) @ (phi.T @ (m[:, None] * u)))
