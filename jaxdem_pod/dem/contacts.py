@@ -11,6 +11,7 @@ some inputs to float32 under x64, so positions are passed as float64 arrays.
 from __future__ import annotations
 
 import dataclasses
+import functools
 
 import jax
 import jax.numpy as jnp
@@ -21,6 +22,15 @@ from . import slots as sl
 from .specimen import Specimen
 
 
+@functools.lru_cache(maxsize=16)
+def _neighbor_fn(box: tuple, cutoff: float):
+    """jax-md's neighbour-list functions for one box and cutoff, kept: a new one compiles its
+    search afresh (about 1 s even for 4 spheres), a kept one answers in tens of ms."""
+    disp, _ = space.free()
+    return partition.neighbor_list(disp, jnp.asarray(box, jnp.float64), cutoff, dr_threshold=0.0,
+                                   capacity_multiplier=1.25, format=partition.OrderedSparse)
+
+
 def candidate_pairs(positions, cutoff: float) -> np.ndarray:
     """All pairs (i < j) with centre distance <= cutoff (m), as an int array [P, 2], sorted."""
     x = np.asarray(positions, np.float64)
@@ -28,11 +38,10 @@ def candidate_pairs(positions, cutoff: float) -> np.ndarray:
         raise ValueError(f"cutoff: must be > 0 (got {cutoff})")
     lo = x.min(axis=0) - cutoff
     extent = x.max(axis=0) + cutoff - lo
-    box = np.maximum(extent, 3.01 * cutoff)
-    disp, _ = space.free()
-    neighbor_fn = partition.neighbor_list(disp, jnp.asarray(box, jnp.float64), cutoff, dr_threshold=0.0,
-                                          capacity_multiplier=1.25, format=partition.OrderedSparse)
-    nbrs = neighbor_fn.allocate(jnp.asarray(x - lo, jnp.float64))
+    # The box rounded up to whole cutoffs, so that the rebuilds of a run reuse one search
+    # (`_neighbor_fn`); the padding is empty space, the pairs found are the same.
+    box = np.ceil(np.maximum(extent, 3.01 * cutoff) / cutoff) * cutoff
+    nbrs = _neighbor_fn(tuple(float(b) for b in box), float(cutoff)).allocate(jnp.asarray(x - lo, jnp.float64))
     if bool(nbrs.did_buffer_overflow):
         raise RuntimeError("neighbour list overflowed at allocation")
     idx = np.asarray(nbrs.idx)

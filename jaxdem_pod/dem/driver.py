@@ -59,8 +59,10 @@ class ChunkedRun:
     `call(compiled, state) -> (state, fields, records)` runs it on this run's data (outputs with a
     leading member axis when `batched`); the key identifies the compiled program among all runs
     of the process (`signature`), so it must not depend on the run's values.
-    `before` may replace the state (and the run's own model) before a chunk, `after` checks the
-    chunk's result, `culprit(i, state)` names the first offending coordinate of member i.
+    `before(state, rebuild)` may replace the state (and the run's own model) before a chunk
+    (rebuild: the late-contact candidates must be rebuilt there), `cut(recs)` says at which step
+    of a chunk's host-side records its result stops being valid (None: all valid), `after` checks
+    the chunk's result, `culprit(i, state)` names the first offending coordinate of member i.
     """
 
     batched = False
@@ -68,8 +70,11 @@ class ChunkedRun:
     k = 1
     dts: list = []
 
-    def before(self, state):
+    def before(self, state, rebuild: bool = False):
         return state
+
+    def cut(self, recs) -> int | None:
+        return None
 
     def program(self, n_blocks: int, block: int, state) -> tuple[Hashable, Callable]:
         raise NotImplementedError
@@ -84,6 +89,25 @@ class ChunkedRun:
         return ""
 
 
+def _redo(n_blocks: int, block: int, rebuilt: bool, drop: bool, cut: int, steps_left: int, field_stride: int):
+    """The pieces (n_blocks, block, rebuild first, drop the first field frame) that replace a piece
+    valid only before its step `cut` (>= 1), and the chunk length from then on (None: unchanged).
+
+    Whole blocks before the cut are rerun as they were, then everything left is run in pieces of
+    that many blocks, each from a rebuild (the spheres move fast: waiting for half the skin would
+    cut every piece again). A cut in the first block reruns the piece from a
+    rebuild, and if it already started from one, splits the block at the cut (the second part
+    starts mid-block, so its field frame is dropped to keep the frames on the block grid)."""
+    if cut >= block:
+        b = cut // block
+        rest = [(nb, bl, True, False) for nb, bl in chunk_schedule(steps_left - b * block, field_stride, b * block)]
+        return [(b, block, rebuilt, drop)] + rest, b * block
+    if not rebuilt:
+        return [(n_blocks, block, True, drop)], None
+    rest = [(n_blocks - 1, block, False, False)] if n_blocks > 1 else []
+    return [(1, cut, True, drop), (1, block - cut, True, True)] + rest, None
+
+
 def drive(run: ChunkedRun, state, n_steps: int, field_stride: int, *, chunk: int = 200,
           ke_limits=None, on_chunk: Callable[[ChunkInfo], None] | None = None,
           label: Callable[[int], str] | None = None) -> tuple[object, list[Recording], dict]:
@@ -93,13 +117,18 @@ def drive(run: ChunkedRun, state, n_steps: int, field_stride: int, *, chunk: int
     between chunks (never inside the scan): non-finite values or kinetic energy above
     ke_limits[i] (J) stop the run with SimulationBlowUp carrying member i's records before the bad
     step (its message starts with label(i)); `run.after` may raise its own errors; `on_chunk` sees progress.
+    A chunk that `run.cut` finds valid only up to some step (a sphere passed half the late-contact
+    skin) is discarded and redone from its starting state in smaller pieces (`_redo`), each
+    started from a candidate rebuild where needed; without cuts the schedule is `chunk_schedule`'s.
     Returns the final state, one Recording per member and timings {"wall_time_s", "compile_time_s"}."""
     parts: list[list[Recording]] = [[] for _ in range(run.members)]
     limits = list(ke_limits) if ke_limits is not None else [None] * run.members
     done = 0
     wall = comp = 0.0
-    for n_blocks, block in chunk_schedule(n_steps, field_stride, chunk):
-        state = run.before(state)
+    pending = collections.deque((nb, bl, False, False) for nb, bl in chunk_schedule(n_steps, field_stride, chunk))
+    while pending:
+        n_blocks, block, rebuild, drop = pending.popleft()
+        state = run.before(state, rebuild)
         key, lower = run.program(n_blocks, block, state)
         if key in _COMPILED:
             _COMPILED.move_to_end(key)
@@ -114,12 +143,21 @@ def drive(run: ChunkedRun, state, n_steps: int, field_stride: int, *, chunk: int
         new_state, fields, recs = run.call(_COMPILED[key], state)
         recs, fields = jax.device_get((recs, fields))
         wall += _time.perf_counter() - t0
+        cut = run.cut(recs)
+        if cut is not None:
+            pieces, shorter = _redo(n_blocks, block, rebuild, drop, cut, n_steps - done, field_stride)
+            if shorter is not None:
+                pending.clear()
+            pending.extendleft(reversed(pieces))
+            continue
         if not run.batched:
             recs, fields = jax.tree.map(lambda a: np.asarray(a)[None], (recs, fields))
         chunk_parts = []
         for i in range(run.members):
             part = Recording.from_records({key_: np.asarray(v[i]) for key_, v in recs.items()}, fields[i],
                                           int(n_first[i]), run.k, run.dts[i], n_blocks, block)
+            if drop:
+                part = part.without_first_frame()
             bad = part.first_bad_step(limits[i])
             if bad is not None:
                 who = run.culprit(i, new_state)

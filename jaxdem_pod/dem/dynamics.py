@@ -40,7 +40,9 @@ class Model:
     damping the YADE local-damping coefficient lambda (paper Eq. 23); law: the Law2 options;
     bond_law: the CPM law the bonds run (`cpm.select_law`, chosen once on the host; late contacts
     always run the general law); rotations: 6 DOFs per sphere, the rotations scaled by the radius
-    (`dem.forces`), loads and DOF vectors [6N]."""
+    (`dem.forces`), loads and DOF vectors [6N]; skin_origin: the translations [N, 3] (m) at the
+    last late-contact candidate build, set by `dem.model.ContactManager` so that every step
+    records how far the spheres moved since (None: not tracked)."""
 
     x0: jax.Array
     radii: jax.Array
@@ -54,6 +56,7 @@ class Model:
     damping: float
     bond_law: cpm.CpmLaw = static_field(default=cpm.CpmLaw())
     rotations: bool = static_field(default=False)
+    skin_origin: jax.Array | None = None
 
     @property
     def n_spheres(self) -> int:
@@ -254,6 +257,10 @@ def leapfrog_step(model: Model, cmap, recorder: Recorder, k: int, state: State):
         "damage": jnp.stack([jnp.mean(out_b.omega), jnp.max(out_b.omega),
                              jnp.sum(out_c.active).astype(jnp.float64)]),
     }
+    if model.skin_origin is not None:
+        # The largest distance a sphere moved since the candidate build, seen by this step's force.
+        moved = u[:3 * model.n_spheres].reshape(-1, 3) - model.skin_origin
+        rec["skin_displacement"] = jnp.sqrt(jnp.max(jnp.sum(moved * moved, axis=1)))
     if model.rotations:
         rec.update(_rotation_records(model, cmap, rows, on_step, vp_on))
     if recorder.slot_forces:
@@ -351,10 +358,13 @@ class _Single(ChunkedRun):
         self.contact_manager = contact_manager
         self.dts = [float(model.dt)]
 
-    def before(self, state):
+    def before(self, state, rebuild=False):
         if self.contact_manager is not None:
-            self.model, state = self.contact_manager.before_chunk(self.model, self.cmap, state)
+            self.model, state = self.contact_manager.before_chunk(self.model, self.cmap, state, rebuild)
         return state
+
+    def cut(self, recs):
+        return None if self.contact_manager is None else self.contact_manager.cut(recs)
 
     def program(self, n_blocks, block, state):
         key = ("single", self.k, n_blocks, block, signature(self.model, self.cmap, self.recorder, state))
@@ -375,7 +385,8 @@ def simulate(model: Model, cmap, state: State, n_steps: int, recorder: Recorder,
     """Run n_steps steps of size k * model.dt from `state`, in chunks of about `chunk` steps (`drive`).
 
     Between chunks `contact_manager` (see `dem.model.ContactManager`) may rebuild the late-contact
-    candidates, which gives a new model and state. Returns the final state, the recording and
+    candidates, which gives a new model and state; a chunk in which a sphere passed half the skin
+    is redone from a rebuild (`drive`), so no late contact is missed. Returns the final state, the recording and
     timings {"wall_time_s", "compile_time_s"} (compilation measured separately from the run).
     """
     state, (recording,), timings = drive(_Single(model, cmap, recorder, k, contact_manager), state, n_steps,

@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import dataclasses
 
+import jax.numpy as jnp
 import numpy as np
 
 from ..pytree import replace
@@ -88,24 +89,35 @@ def build_model(specimen: Specimen, material: cpm.CpmMaterial, loads: Prescribed
 @dataclasses.dataclass
 class ContactManager:
     """Rebuilds the late-contact candidates between chunks once a sphere has moved more than half
-    the skin since the last build, growing the slot capacity when the candidates outgrow it."""
+    the skin since the last build (or when the driver asks), growing the slot capacity when the
+    candidates outgrow it. The model it hands out carries the build's displacements
+    (`Model.skin_origin`), so each step records how far the spheres have moved since; a chunk in
+    which that passed half the skin is cut there and redone (`cut`, `dem.driver.drive`): no pair
+    can then close its gap of more than the skin unseen. rebuilds and redos count both."""
 
     specimen: Specimen
     bonded: np.ndarray
     candidates: _contacts.ContactCandidates
     rebuilds: int = 0
+    redos: int = 0
 
     def restore(self, model: Model, pairs, u_at_build, capacity: int) -> Model:
         """The model with the candidate list of a checkpoint (for resuming a run bit-identically)."""
         pairs = np.asarray(pairs, np.int64).reshape(-1, 2)
         self.candidates = _contacts.ContactCandidates(pairs=pairs, capacity=int(capacity),
                                                       skin=self.candidates.skin, u_at_build=np.asarray(u_at_build))
-        return replace(model, contacts=_contacts.candidate_slots(self.specimen, self.candidates))
+        return replace(model, contacts=_contacts.candidate_slots(self.specimen, self.candidates), skin_origin=None)
 
-    def before_chunk(self, model: Model, cmap, state: State) -> tuple[Model, State]:
+    def before_chunk(self, model: Model, cmap, state: State, rebuild: bool = False) -> tuple[Model, State]:
+        """The model and state for the next chunk: candidates rebuilt at `state` when a sphere has
+        moved more than half the skin since the last build, or when `rebuild` asks and the last
+        build was not at these displacements."""
         u = np.where(np.asarray(model.free), np.asarray(cmap.displacement(state.q)),
                      np.asarray(model.loads.displacement(float(state.n) * float(model.dt))))[:3 * model.n_spheres]
-        if not self.candidates.needs_rebuild(u):
+        at_build = np.array_equal(u.reshape(-1, 3), self.candidates.u_at_build)
+        if not (self.candidates.needs_rebuild(u) or (rebuild and not at_build)):
+            if model.skin_origin is None:
+                model = replace(model, skin_origin=jnp.asarray(self.candidates.u_at_build))
             return model, state
         new = _contacts.find_candidates(self.specimen, u, self.bonded, self.candidates.skin,
                                         self.candidates.capacity)
@@ -113,7 +125,16 @@ class ContactManager:
         hist = _contacts.carry_history(self.candidates, state.contacts, new, slots)
         self.candidates = new
         self.rebuilds += 1
-        return replace(model, contacts=slots), replace(state, contacts=hist)
+        return replace(model, contacts=slots, skin_origin=jnp.asarray(new.u_at_build)), replace(state, contacts=hist)
+
+    def cut(self, recs) -> int | None:
+        """The index, within a chunk's records, of the first step whose force saw a sphere more
+        than half the skin from the last build (its late contacts may be missing), or None."""
+        hits = np.flatnonzero(np.asarray(recs["skin_displacement"]) > 0.5 * self.candidates.skin)
+        if hits.size == 0:
+            return None
+        self.redos += 1
+        return int(hits[0])
 
 
 def model_with_damping(model: Model, damping: float) -> Model:

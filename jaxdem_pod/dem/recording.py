@@ -40,6 +40,10 @@ class Recording:
         multiples of stride."""
         return self._select(slice(None), self.field_steps % stride == 0)
 
+    def without_first_frame(self) -> "Recording":
+        """The same records without the first field frame (and its damage)."""
+        return self._select(slice(None), slice(1, None))
+
     def before(self, step: int) -> "Recording":
         """The records of the steps before `step` (and the field frames before it)."""
         return self._select(self.steps < step, self.field_steps < step)
