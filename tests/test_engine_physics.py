@@ -436,19 +436,20 @@ def test_contact_capacity_and_skin_do_not_change_results(beam, material):
         np.testing.assert_array_equal(getattr(r_small, name), getattr(r_big, name), err_msg=name)
 
 
-def _fast_approach(material, skin, n_steps=4500, chunk=1500, gap=1.2 * R, int_radius=1.5):
-    """Spheres 2, 3 driven towards sphere 1 at 1 m/s (1e-6 m a step) from a gap (m)."""
+def _fast_approach(material, skin, n_steps=4500, gap=1.2 * R, int_radius=1.5):
+    """Spheres 2, 3 driven towards sphere 1 at 1 m/s (1e-6 m a step, 7e-4 m a chunk) from a gap
+    (m). Every run has the same slot shapes and chunks, so they share two compiled programs."""
     spec = _two_pairs(2 * R + gap)
     loads = ld.LoadBuilder(4).fix([0, 1]).constant_velocity([2, 3], (-1.0, 0.0, 0.0)).build()
-    model, cm = md.build_model(spec, material, loads, 1e-6, int_radius=int_radius, skin=skin)
+    model, cm = md.build_model(spec, material, loads, 1e-6, int_radius=int_radius, skin=skin, contact_capacity=16)
     cmap = dy.full_map(model)
     rec = dy.make_recorder(4, [2], [[2, 3]], field_stride=10)
-    _, r, _ = dy.simulate(model, cmap, dy.initial_state(model, cmap), n_steps, rec, chunk=chunk, contact_manager=cm)
+    _, r, _ = dy.simulate(model, cmap, dy.initial_state(model, cmap), n_steps, rec, chunk=700, contact_manager=cm)
     return r, cm
 
 
 def test_small_skin_fast_approach_detects_contact(material):
-    """Spheres 2, 3 approach sphere 1 at 1 m/s (1e-6 m a step, 1.5e-3 m a chunk) with a 1e-4 m skin:
+    """Spheres 2, 3 approach sphere 1 at 1 m/s (1e-6 m a step, 7e-4 m a chunk) with a 1e-4 m skin:
     the contact must still be live on every touching step (from step 4200), as with the default skin.
     Half the skin passes 50 steps after each build, inside the chunk: the chunk is cut and redone."""
     r, cm = _fast_approach(material, 1e-4)
@@ -464,8 +465,8 @@ def test_redone_chunks_equal_a_large_skin_run(material):
     """The cut and redone chunks of a small skin give, bit for bit, the run of a skin (2 R) that
     holds the pair from the start and never rebuilds; the pieces after a cut keep the field frames
     on the block grid. The contact forms at step 1200 (int_radius 1.01: spheres 1, 2 are not bonded)."""
-    r_big, cm_big = _fast_approach(material, 2 * R, n_steps=1500, chunk=700, gap=1.2e-3, int_radius=1.01)
-    r_small, cm_small = _fast_approach(material, 1e-4, n_steps=1500, chunk=700, gap=1.2e-3, int_radius=1.01)
+    r_big, cm_big = _fast_approach(material, 2 * R, n_steps=1400, gap=1.2e-3, int_radius=1.01)
+    r_small, cm_small = _fast_approach(material, 1e-4, n_steps=1400, gap=1.2e-3, int_radius=1.01)
     assert cm_big.rebuilds == 0 and cm_big.redos == 0 and cm_small.redos >= 1
     assert r_big.damage[-1, 2] == 1.0 and r_big.group_force[-1, 0, 0] > 0
     for name in ("steps", "fields", "field_steps", "group_force", "damage", "kinetic_energy", "bond_energy",
