@@ -13,6 +13,7 @@ Units: SI throughout (m, s, kg, N, J). DOF k of the flat vectors is axis k % 3 o
 """
 from __future__ import annotations
 
+import dataclasses
 import functools
 from typing import Callable, Protocol, runtime_checkable
 
@@ -42,7 +43,8 @@ class Model:
     always run the general law); rotations: 6 DOFs per sphere, the rotations scaled by the radius
     (`dem.forces`), loads and DOF vectors [6N]; skin_origin: the translations [N, 3] (m) at the
     last late-contact candidate build, set by `dem.model.ContactManager` so that every step
-    records how far the spheres moved since (None: not tracked)."""
+    records how far the spheres moved since (empty, [0, 3]: not tracked; an array, not None, so
+    that sweeps stack and vmap the model as before)."""
 
     x0: jax.Array
     radii: jax.Array
@@ -56,7 +58,7 @@ class Model:
     damping: float
     bond_law: cpm.CpmLaw = static_field(default=cpm.CpmLaw())
     rotations: bool = static_field(default=False)
-    skin_origin: jax.Array | None = None
+    skin_origin: jax.Array = dataclasses.field(default_factory=lambda: np.zeros((0, 3)))
 
     @property
     def n_spheres(self) -> int:
@@ -257,7 +259,7 @@ def leapfrog_step(model: Model, cmap, recorder: Recorder, k: int, state: State):
         "damage": jnp.stack([jnp.mean(out_b.omega), jnp.max(out_b.omega),
                              jnp.sum(out_c.active).astype(jnp.float64)]),
     }
-    if model.skin_origin is not None:
+    if model.skin_origin.shape[0]:
         # The largest distance a sphere moved since the candidate build, seen by this step's force.
         moved = u[:3 * model.n_spheres].reshape(-1, 3) - model.skin_origin
         rec["skin_displacement"] = jnp.sqrt(jnp.max(jnp.sum(moved * moved, axis=1)))

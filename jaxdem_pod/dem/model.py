@@ -106,7 +106,8 @@ class ContactManager:
         pairs = np.asarray(pairs, np.int64).reshape(-1, 2)
         self.candidates = _contacts.ContactCandidates(pairs=pairs, capacity=int(capacity),
                                                       skin=self.candidates.skin, u_at_build=np.asarray(u_at_build))
-        return replace(model, contacts=_contacts.candidate_slots(self.specimen, self.candidates), skin_origin=None)
+        return replace(model, contacts=_contacts.candidate_slots(self.specimen, self.candidates),
+                       skin_origin=np.zeros((0, 3)))
 
     def before_chunk(self, model: Model, cmap, state: State, rebuild: bool = False) -> tuple[Model, State]:
         """The model and state for the next chunk: candidates rebuilt at `state` when a sphere has
@@ -116,7 +117,7 @@ class ContactManager:
                      np.asarray(model.loads.displacement(float(state.n) * float(model.dt))))[:3 * model.n_spheres]
         at_build = np.array_equal(u.reshape(-1, 3), self.candidates.u_at_build)
         if not (self.candidates.needs_rebuild(u) or (rebuild and not at_build)):
-            if model.skin_origin is None:
+            if model.skin_origin.shape[0] == 0:
                 model = replace(model, skin_origin=jnp.asarray(self.candidates.u_at_build))
             return model, state
         new = _contacts.find_candidates(self.specimen, u, self.bonded, self.candidates.skin,

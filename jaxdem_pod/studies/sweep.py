@@ -15,7 +15,9 @@ Late contacts: inside a vmapped scan a `cond` becomes a `select` that evaluates 
 the late-contact candidate list is never rebuilt inside a sweep. Instead, between chunks, every
 member's displacement is checked against the candidates' half-skin criterion
 (`ContactCandidates.needs_rebuild`), and `LateContactError` is raised if any member would need a
-rebuild (then run that member alone with `dynamics.simulate(..., contact_manager=...)`). The
+rebuild (then run that member alone with `dynamics.simulate(..., contact_manager=...)`, which
+also cuts and redoes a chunk inside which a sphere passed half the skin). Sweep models carry no
+`skin_origin`, so their steps record no displacement since the build and cost what they did. The
 plate's displacements (1e-5 m) are far below half the skin (1.75e-3 m).
 
 Sharding: the batch axis is laid out over a 1-D `jax.sharding.Mesh` named "batch" with a
