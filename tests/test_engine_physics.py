@@ -436,15 +436,15 @@ def test_contact_capacity_and_skin_do_not_change_results(beam, material):
         np.testing.assert_array_equal(getattr(r_small, name), getattr(r_big, name), err_msg=name)
 
 
-def _fast_approach(material, skin, n_steps=4500, gap=1.2 * R, int_radius=1.5):
+def _fast_approach(material, skin, n_steps=4500, gap=1.2 * R, int_radius=1.5, field_stride=10, chunk=700):
     """Spheres 2, 3 driven towards sphere 1 at 1 m/s (1e-6 m a step, 7e-4 m a chunk) from a gap
     (m). Every run has the same slot shapes and chunks, so they share two compiled programs."""
     spec = _two_pairs(2 * R + gap)
     loads = ld.LoadBuilder(4).fix([0, 1]).constant_velocity([2, 3], (-1.0, 0.0, 0.0)).build()
     model, cm = md.build_model(spec, material, loads, 1e-6, int_radius=int_radius, skin=skin, contact_capacity=16)
     cmap = dy.full_map(model)
-    rec = dy.make_recorder(4, [2], [[2, 3]], field_stride=10)
-    _, r, _ = dy.simulate(model, cmap, dy.initial_state(model, cmap), n_steps, rec, chunk=700, contact_manager=cm)
+    rec = dy.make_recorder(4, [2], [[2, 3]], field_stride=field_stride)
+    _, r, _ = dy.simulate(model, cmap, dy.initial_state(model, cmap), n_steps, rec, chunk=chunk, contact_manager=cm)
     return r, cm
 
 
@@ -471,4 +471,19 @@ def test_redone_chunks_equal_a_large_skin_run(material):
     assert r_big.damage[-1, 2] == 1.0 and r_big.group_force[-1, 0, 0] > 0
     for name in ("steps", "fields", "field_steps", "group_force", "damage", "kinetic_energy", "bond_energy",
                  "probe_displacement"):
+        np.testing.assert_array_equal(getattr(r_small, name), getattr(r_big, name), err_msg=name)
+
+
+@pytest.mark.slow
+def test_cut_inside_a_block_splits_it(material):
+    """Blocks of 100 steps (one field frame each) and half the skin passed every 50 steps: the cut
+    falls inside the first block of a fresh build, so the block is split at the cut, and the
+    second part's frame dropped. Bit for bit the large-skin run, frames every 100 steps (~30 s:
+    one compile per piece shape)."""
+    kw = dict(n_steps=450, gap=0.3e-3, int_radius=1.01, field_stride=100, chunk=300)
+    r_big, cm_big = _fast_approach(material, 2 * R, **kw)
+    r_small, cm_small = _fast_approach(material, 1e-4, **kw)
+    assert cm_big.redos == 0 and cm_small.redos >= 4 and r_big.damage[-1, 2] == 1.0
+    np.testing.assert_array_equal(r_small.field_steps, [0, 100, 200, 300, 400])
+    for name in ("steps", "fields", "group_force", "damage", "kinetic_energy", "bond_energy", "probe_displacement"):
         np.testing.assert_array_equal(getattr(r_small, name), getattr(r_big, name), err_msg=name)
