@@ -198,7 +198,7 @@ def _report(ctx: Context, setup, basis: pod.Basis, full, results) -> str:
                                     "projection % (this basis)", "global error %", "RMSE % (paper)",
                                     "k = dt_r/dt", "dt_crit/dt", "wall s"], rows)
     table_x = report.markdown_table(["case", "k", "RMSE %", "lower bound %", "projection %", "global %",
-                                     "estimated RMSE % (experimental: see docs/rom-accuracy.md)",
+                                     "estimated RMSE % (from the reduced run alone: docs/rom-accuracy.md)",
                                      "peak |u_z| ratio", "power > 10 kHz ratio", "wall s", "offline s",
                                      "speed-up vs full (online)", "speed-up vs full (end to end)"], extra)
     sections = [("Table 2: RMSE vs number of modes (Eq. 24, fields every output.field_stride steps). The lower "

@@ -285,7 +285,7 @@ def _report(ctx: Context, p: _Plate, pooled, truth, preds, own, kfold, pred_d, t
                                     "RMSE % own basis vs full", "RMSE % ROM vs own basis", "k = dt_r/dt",
                                     "lower bound % (best basis of that size for the truth)",
                                     "projection % (truth onto the pooled basis)", "global error % ROM vs full",
-                                    "estimated RMSE % (experimental: see docs/rom-accuracy.md)", "speed-up vs full (online)",
+                                    "estimated RMSE % (from the reduced run alone: docs/rom-accuracy.md)", "speed-up vs full (online)",
                                     "speed-up vs full (end to end)"], rows)
     if any(r[1] is not None for r in rows):
         figs.append(plots.plot_table_bars([f"{r[0]:g}" for r in rows], [r[1] if r[1] is not None else np.nan for r in rows],
@@ -302,7 +302,7 @@ def _report(ctx: Context, p: _Plate, pooled, truth, preds, own, kfold, pred_d, t
               r.attrs.get("offline_time_s"), *metrics.speed_ups(truth.get(f"full/{rho_name(r.attrs['density'])}"), r)]
              for r in (hrom or {}).values()]
     htable = report.markdown_table(["density (kg/m^3)", "RMSE % vs full", "lower bound %", "projection %",
-                                    "global error %", "estimated RMSE % (experimental)", "RMSE % vs rom", "sampled bonds", "bonds", "k",
+                                    "global error %", "estimated RMSE % (from the reduced run alone)", "RMSE % vs rom", "sampled bonds", "bonds", "k",
                                     "rom / hrom cost per step", "offline s", "speed-up vs full (online)",
                                     "speed-up vs full (end to end)"], hrows) if hrows else None
     trows = [[key, v] for key, v in p.timings.items()]
