@@ -5,7 +5,7 @@ import pytest
 from jaxdem_pod.dem import cpm, dynamics as dy, loads as ld, model as md, specimen as sp
 from jaxdem_pod.reduced import pod, rom
 
-from conftest import BEAM_DT
+from conftest import BEAM_DT, sub_block
 
 
 @pytest.fixture(scope="module")
@@ -59,6 +59,36 @@ def test_full_rank_basis_reproduces_full_model(setting):
     _, rr, _ = dy.simulate(model, rmap, dy.initial_state(model, rmap), 600, rec)
     assert np.abs(rr.fields - rf.fields).max() <= 1e-10 * np.abs(rf.fields).max()
     np.testing.assert_allclose(rr.kinetic_energy, rf.kinetic_energy, rtol=1e-9, atol=1e-12 * rf.kinetic_energy.max())
+
+
+
+@pytest.mark.slow  # ~30 s on the loaded 2-core machine (two compiled programs with rotations)
+def test_full_rank_basis_reproduces_full_model_with_rotations(beam):
+    """With rotations (6N DOFs, r theta) the identity basis of every free DOF runs the full model:
+    displacements, rotations and kinetic energy (rotational part included) to round-off, on a
+    drive that damages bonds and spins the spheres (issue 18 item 3). A 0.05 m slice of the beam
+    keeps the dense 6N basis cheap."""
+    small = sub_block(beam, 0.025)
+    fixed = sp.spheres_near_plane(small, "y", float(small.positions[:, 1].min()), 7e-3)
+    driven = sp.spheres_near_plane(small, "y", float(small.positions[:, 1].max()), 7e-3)
+    loads = ld.LoadBuilder(small.n_spheres).fix(fixed).sine(driven, (0.6, 0, 0.8), 2e-5, 2.5e3).build()
+    model, _ = md.build_model(small, cpm.CpmMaterial(), loads, BEAM_DT, rotations=True)
+    free = np.asarray(model.free)
+    assert free.size == 6 * small.n_spheres and free[3 * small.n_spheres:].sum() > 0
+    rmap = rom.reduced_map(model, np.eye(free.size)[:, free])
+    rec = dy.make_recorder(small.n_spheres, [0], [driven], field_stride=10)
+    cmap = dy.full_map(model)
+    _, rf, _ = dy.simulate(model, cmap, dy.initial_state(model, cmap), 300, rec)
+    _, rr, _ = dy.simulate(model, rmap, dy.initial_state(model, rmap), 300, rec)
+    n3 = 3 * small.n_spheres
+    rot = np.abs(rf.fields[:, n3:]).max()
+    assert rot > 1e-3 * np.abs(rf.fields[:, :n3]).max()  # the spheres do rotate
+    assert rf.damage[-1, 1] > 0.1  # and bonds damage
+    assert np.abs(rr.fields[:, :n3] - rf.fields[:, :n3]).max() <= 1e-10 * np.abs(rf.fields[:, :n3]).max()
+    assert np.abs(rr.fields[:, n3:] - rf.fields[:, n3:]).max() <= 1e-10 * rot
+    np.testing.assert_allclose(rr.kinetic_energy, rf.kinetic_energy, rtol=1e-9, atol=1e-12 * rf.kinetic_energy.max())
+    np.testing.assert_allclose(rr.rotational_kinetic_energy, rf.rotational_kinetic_energy, rtol=1e-8,
+                               atol=1e-12 * rf.rotational_kinetic_energy.max())
 
 
 def test_reduced_run_prescribed_dofs_exact_and_energy_bounded(setting):

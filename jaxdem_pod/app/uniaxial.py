@@ -10,6 +10,8 @@ Cases:
   (adaptive.lifting, beyond the paper) the static lifting of the end motion in every basis;
 - `adaptive_indicator`: updates when the damage-growth indicator passes
   adaptive.indicator_tolerance (`reduced.adaptive.run_indicator`).
+With rotations both adaptive schedules run full order wherever a snapshot window rolls past
+adaptive.rolling_tolerance (`reduced.adaptive.rolling_ratio`).
 
 Conventions: stress = -F_y / (pi R^2), with F_y the y component of the bond force that the loaded
 spheres (y = +L/2) receive from the rest of the specimen, so that tension is POSITIVE (the
@@ -127,6 +129,11 @@ def _adaptive_result(ctx: Context, out: ad.AdaptiveRun, attrs: dict, full):
              "indicator": out.indicator}
     units = {"extra/phase_start": "step", "extra/phase_full_order": "1", "extra/phase_step_multiple": "1",
              "extra/indicator": "step, 1"}
+    if ctx.config.model.rotations:
+        # The rolling guard's checks (step, rotation / translation increment of the window).
+        extra["rolling"] = out.rolling
+        units["extra/rolling"] = "step, 1"
+        attrs["rolling_tolerance"] = ctx.config.adaptive.rolling_tolerance
     return _result(ctx, out.recording, timings, attrs, full, extra=extra, units=units)
 
 
@@ -150,7 +157,7 @@ def run_adaptive(ctx: Context, setup, name: str, full, cycle_steps: int | None, 
         return ctx.simulate(case, model, cmap, state, n_steps, recorder, label=label, k=k)
 
     common = dict(n_snapshots=a.n_snapshots, n_modes=a.modes, simulate=simulate, label=name, lifting=lifting,
-                  max_step_multiple=a.max_step_multiple)
+                  max_step_multiple=a.max_step_multiple, rolling_tolerance=a.rolling_tolerance)
     state = dy.initial_state(model, cmap)
     if cycle_steps is not None:
         out = ad.run_cyclic(model, state, cfg.time.steps, setup.recorder(), cycle_steps=cycle_steps, **common)

@@ -34,7 +34,8 @@ class UniaxialConfig:
        notes="Cycles of `cycle_steps` steps (T_cycle = cycle_steps dt: tension 8.30e-4, 4.15e-4, 2.49e-4 s; "
              "compression 5.28e-4, 3.78e-4, 2.64e-4 s); each starts with `n_snapshots` full-order steps that "
              "collect snapshots, then runs reduced order to the end of the cycle. `indicator_tolerance` 0.02 was "
-             "chosen from a sweep of 0.001-0.03 (NOTES.md). Checked: every cycle is longer than `n_snapshots`, "
+             "chosen from a sweep of 0.001-0.03 (NOTES.md). `rolling_tolerance` acts only with `model.rotations`: "
+             "failure by rolling is run full order (`reduced.adaptive.rolling_ratio`, docs/rotations.md 9.5). Checked: every cycle is longer than `n_snapshots`, "
              "`modes <= n_snapshots`, and the largest `fixed_modes` is at most `fixed_snapshot_steps` (which is "
              "not checked against `time.steps`; the runner uses at most `time.steps` steps).")
 class AdaptiveConfig:
@@ -48,6 +49,9 @@ class AdaptiveConfig:
     indicator_tolerance: float = key(2e-2, number(0), "-", "tolerance of the mode-update error indicator (growth "
                                                            "of the mean bond damage since the basis was built)")
     indicator: bool = key(True, boolean(), "-", "also run indicator-driven updates")
+    rolling_tolerance: float = key(0.1, number(0), "-", "with rotations: no reduced stretch follows a snapshot "
+                                                        "window whose rotation increments r dtheta exceed this "
+                                                        "fraction of its translation increments (rolling failure)")
     lifting: bool = key(True, boolean(), "-", "add the static lifting of the end motion to every updated basis "
                                               "(beyond the paper; false = the paper's bases)")
     max_step_multiple: int = key(1, integer(1), "-", "reduced stretches take up to this many base steps at a time, "

@@ -16,6 +16,15 @@ another coordinate map, `rom.ReducedMap`):
   ||M^-1/2 (f - M Phi M_q^-1 Phi^T f)|| / ||M^-1/2 f||, was measured as well: it sits at 0.95-1.0
   through the whole tension run, whatever the actual error, so it cannot drive updates.)
 
+With rotations both schedules also guard against localisation by rolling (`rolling_ratio`): a
+full-order snapshot window in which the spheres' rotation increments r Delta theta reach
+`rolling_tolerance` times their translation increments Delta u is not followed by a reduced
+stretch; the run stays full order (to the end of the cycle, or for another window). In the
+compression beam with rotations the ratio stays below 0.05 on the whole hardening branch and
+passes 0.35 once failure starts (step ~2800): there the motion of the next 50-250 steps lies
+40-75 % outside the span of the window's snapshots (all 99 modes, the lifting and the velocity
+included), and no basis of them follows the softening (docs/rotations.md section 9.5).
+
 Switching keeps the state continuous (`enter_reduced`, `leave_reduced`):
 
 - full -> reduced: the reference displacement is the switch-time field, u_ref = u(t_s), with q = 0,
@@ -80,7 +89,9 @@ class AdaptiveRun:
     """Result of an adaptive run. recording: the phases' records concatenated (fields every
     recorder.field_stride steps); indicator: [k, 2] rows (step, value) of the checks made;
     bases: the POD bases built at the updates; reduced_bases: the bases [3N, m'] the reduced
-    stretches ran in (POD modes, the lifting columns and the switch velocity)."""
+    stretches ran in (POD modes, the lifting columns and the switch velocity); rolling: [w, 2] rows
+    (step at the end of the window, `rolling_ratio`) of the snapshot windows checked (none without
+    rotations or without a rolling tolerance)."""
 
     state: dy.State
     recording: dy.Recording
@@ -90,6 +101,7 @@ class AdaptiveRun:
     indicator: np.ndarray
     bases: list[pod.Basis]
     reduced_bases: list[np.ndarray]
+    rolling: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros((0, 2)))
 
     @property
     def full_order_steps(self) -> int:
@@ -115,6 +127,19 @@ def _switch(model, cmap_a, state_a, cmap_b, state_b, direction) -> Switch:
     ke_jump = abs(ke_b - ke_a) / ke_a if ke_a > 0 else abs(ke_b - ke_a)
     return Switch(step=int(state_a.n), direction=direction, ke_jump=ke_jump, u_jump=_jump(ua, ub),
                   v_jump=_jump(va, vb))
+
+
+def rolling_ratio(model: dy.Model, fields) -> float:
+    """||r Delta theta|| / ||Delta u|| (1) over the free DOFs between the first and the last of
+    the displacement fields [F, 6N] of a rotating model (translations u then rotations r theta,
+    m): how much the spheres roll against how much they move. 0 without rotations."""
+    if not model.rotations:
+        return 0.0
+    free = np.asarray(model.free)
+    d = np.where(free, np.asarray(fields[-1]) - np.asarray(fields[0]), 0.0)
+    n3 = 3 * model.n_spheres
+    move = np.linalg.norm(d[:n3])
+    return float(np.linalg.norm(d[n3:]) / move) if move > 0 else 0.0
 
 
 def switch_basis(model: dy.Model, modes, velocity, extra=None) -> np.ndarray:
@@ -172,8 +197,10 @@ class _Runner:
     sub-models."""
 
     def __init__(self, model, state, recorder, simulate, n_modes, label, lifting=None, max_step_multiple=1,
-                 safety=0.9, hyper_reduction=None):
+                 safety=0.9, hyper_reduction=None, rolling_tolerance=None):
         self.model, self.state, self.recorder = model, state, recorder
+        self.rolling_tolerance = rolling_tolerance if model.rotations else None
+        self.rolling: list[tuple[int, float]] = []
         self.lifting, self.hyper = lifting, hyper_reduction
         self.max_step_multiple, self.safety = int(max_step_multiple), safety
         self.k = 1  # base steps per reduced step of the current basis
@@ -239,6 +266,15 @@ class _Runner:
         self.parts.append(dataclasses.replace(rec.subsample_fields(self.stride), slot_forces=None))
         return rec
 
+    def rolls(self) -> bool:
+        """Whether the last snapshot window rolled past the rolling tolerance (`rolling_ratio`),
+        so that no reduced stretch may follow it."""
+        if self.rolling_tolerance is None:
+            return False
+        value = rolling_ratio(self.model, self._snapshots.fields)
+        self.rolling.append((self.step, value))
+        return value > self.rolling_tolerance
+
     def to_reduced(self) -> None:
         t0 = time.perf_counter()
         snaps = self._snapshots
@@ -286,12 +322,14 @@ class _Runner:
         return AdaptiveRun(state=self.state, recording=dy.Recording.concatenate(self.parts), phases=self.phases,
                            switches=self.switches, timings=self.timings,
                            indicator=np.asarray(indicator, float).reshape(-1, 2), bases=self.bases,
-                           reduced_bases=self.reduced_bases)
+                           reduced_bases=self.reduced_bases,
+                           rolling=np.asarray(self.rolling, float).reshape(-1, 2))
 
 
 def run_cyclic(model: dy.Model, state: dy.State, n_steps: int, recorder: dy.Recorder, *, cycle_steps: int,
                n_snapshots: int, n_modes: int, simulate: Simulate = _plain_simulate,
-               label: str = "adaptive", lifting=None, max_step_multiple: int = 1, hyper_reduction=None) -> AdaptiveRun:
+               label: str = "adaptive", lifting=None, max_step_multiple: int = 1, hyper_reduction=None,
+               rolling_tolerance: float | None = None) -> AdaptiveRun:
     """Cyclic mode updates (paper section 5.1): every cycle of `cycle_steps` steps starts with
     `n_snapshots` full-order steps (snapshots every step), then runs reduced order with their
     `n_modes`-mode POD basis (plus `lifting`, [3N, e] columns such as `rom.static_lifting`, and
@@ -299,18 +337,21 @@ def run_cyclic(model: dy.Model, state: dy.State, n_steps: int, recorder: dy.Reco
     take k base steps at a time, k the largest multiple within 0.9 x the basis' own stable step
     (2 / omega_max of Phi^T K Phi, Phi^T M Phi at the switch), at most max_step_multiple; their
     records are then every k base steps. With `hyper_reduction` (`hyper_stretch.HyperStretches`)
-    the reduced stretches are hyper-reduced, retrained at every update. The run starts and ends in
-    full order (the returned state is a full-order state)."""
+    the reduced stretches are hyper-reduced, retrained at every update. With `rolling_tolerance`
+    (rotating models) a cycle whose snapshots roll past it (`rolling_ratio`) runs full order to its
+    end. The run starts and ends in full order (the returned state is a full-order state)."""
     if not 1 <= n_snapshots <= cycle_steps:
         raise ValueError(f"n_snapshots: must be in 1..cycle_steps = {cycle_steps} (got {n_snapshots})")
     run = _Runner(model, state, recorder, simulate, n_modes, label, lifting, max_step_multiple,
-                  hyper_reduction=hyper_reduction)
+                  hyper_reduction=hyper_reduction, rolling_tolerance=rolling_tolerance)
     done = 0
     while done < n_steps:
         in_cycle = min(cycle_steps, n_steps - done)
         n_full = min(n_snapshots, in_cycle)
         run.full_snapshots(n_full)
-        if in_cycle > n_full:
+        if in_cycle > n_full and run.rolls():
+            run.full_snapshots(in_cycle - n_full)
+        elif in_cycle > n_full:
             run.to_reduced()
             run.reduced(in_cycle - n_full)
         done += in_cycle
@@ -320,21 +361,25 @@ def run_cyclic(model: dy.Model, state: dy.State, n_steps: int, recorder: dy.Reco
 def run_indicator(model: dy.Model, state: dy.State, n_steps: int, recorder: dy.Recorder, *, n_snapshots: int,
                   n_modes: int, tolerance: float, check_every: int = 30, simulate: Simulate = _plain_simulate,
                   label: str = "indicator", lifting=None, max_step_multiple: int = 1,
-                  hyper_reduction=None) -> AdaptiveRun:
+                  hyper_reduction=None, rolling_tolerance: float | None = None) -> AdaptiveRun:
     """Indicator-driven mode updates: `n_snapshots` full-order steps build a basis, then reduced
     order runs in chunks of `check_every` steps (a multiple of the recorder's field stride keeps
     one compiled chunk shape); after each chunk the indicator, the growth of the mean bond damage
     since the basis was built, is compared with `tolerance` and, when larger, the run returns to
     full order for n_snapshots steps and rebuilds the basis from them (plus `lifting` and the switch
-    velocity, the step multiple and `hyper_reduction`, as in `run_cyclic`). indicator rows: (step, value)."""
+    velocity, the step multiple and `hyper_reduction`, as in `run_cyclic`). With `rolling_tolerance`
+    (rotating models) a window whose snapshots roll past it (`rolling_ratio`) is followed by
+    another full-order window instead of a reduced stretch. indicator rows: (step, value)."""
     run = _Runner(model, state, recorder, simulate, n_modes, label, lifting, max_step_multiple,
-                  hyper_reduction=hyper_reduction)
+                  hyper_reduction=hyper_reduction, rolling_tolerance=rolling_tolerance)
     checks = []
     end = int(state.n) + n_steps
     while run.step < end:
         snap = run.full_snapshots(min(n_snapshots, end - run.step))
         if run.step >= end:
             break
+        if run.rolls():
+            continue
         built_at = float(snap.damage[-1, 0])
         run.to_reduced()
         while run.step < end:
