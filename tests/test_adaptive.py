@@ -105,6 +105,47 @@ def test_indicator_updates_follow_damage(pulled_block):
         assert s.ke_jump < TOL and s.u_jump < TOL, s
 
 
+def test_rolling_ratio_hand_values():
+    """||r dtheta|| / ||du|| over the free DOFs between the window's first and last field: du =
+    (3, 0, 0 | 0, 4, 0) m, r dtheta = (0, 0, 1) m on sphere 0 (sphere 1's rotation is prescribed
+    and left out) gives 1 / 5; without rotations the ratio is 0."""
+    free = np.ones(12, bool)
+    free[9:] = False  # sphere 1's rotations held
+    model = types.SimpleNamespace(rotations=True, n_spheres=2, free=free)
+    first = np.full(12, 0.7)
+    last = first + np.array([3, 0, 0, 0, 4, 0, 0, 0, 1, 9, 9, 9], float)
+    assert ad.rolling_ratio(model, np.stack([first, 0 * first, last])) == pytest.approx(0.2, rel=1e-15)
+    assert ad.rolling_ratio(types.SimpleNamespace(rotations=False, n_spheres=2, free=free[:6]), np.zeros((2, 6))) == 0.0
+
+
+def test_rolling_windows_run_full_order(pulled_block, monkeypatch):
+    """A snapshot window that rolls past the tolerance is followed by full order, not by a reduced
+    stretch: the cyclic run stays full order to the end of the cycle and the indicator-driven run
+    takes another window, so with every window rolling both are the full-order run. A ratio
+    below the tolerance changes nothing (the translation-only runs: the ratio is 0). The shapes
+    are test_switches_are_continuous's, so the compiled chunks are shared."""
+    model, recorder, _ = pulled_block
+    full = dy.full_map(model)
+    kw = dict(n_snapshots=30, n_modes=8)
+    plain = ad.run_cyclic(model, dy.initial_state(model, full), 300, recorder, cycle_steps=100, **kw)
+    guarded = ad.run_cyclic(model, dy.initial_state(model, full), 300, recorder, cycle_steps=100,
+                            rolling_tolerance=0.0, **kw)
+    np.testing.assert_array_equal(guarded.recording.fields, plain.recording.fields)
+    assert guarded.rolling.tolist() == [[30, 0.0], [130, 0.0], [230, 0.0]]
+    monkeypatch.setattr(ad, "rolling_ratio", lambda model, fields: 0.5)
+    cyclic = ad.run_cyclic(model, dy.initial_state(model, full), 300, recorder, cycle_steps=100,
+                           rolling_tolerance=0.1, **kw)
+    indicator = ad.run_indicator(model, dy.initial_state(model, full), 300, recorder, tolerance=0.02,
+                                 rolling_tolerance=0.1, check_every=20, **kw)
+    for out in (cyclic, indicator):
+        assert out.full_order_steps == 300 and not out.bases and not out.switches
+        assert [p.order for p in out.phases] == ["full"]
+        assert out.recording.field_steps.tolist() == list(range(0, 300, recorder.field_stride))
+    np.testing.assert_allclose(indicator.recording.fields, cyclic.recording.fields, rtol=1e-12, atol=1e-20)
+    assert cyclic.rolling[:, 0].tolist() == [30, 130, 230]
+    assert indicator.rolling[:, 0].tolist() == list(range(30, 300, 30))
+
+
 @pytest.fixture(scope="module")
 def lifting(pulled_block):
     """(end motion direction d, its static lifting psi), [3N] each."""

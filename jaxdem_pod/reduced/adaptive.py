@@ -199,7 +199,7 @@ class _Runner:
     def __init__(self, model, state, recorder, simulate, n_modes, label, lifting=None, max_step_multiple=1,
                  safety=0.9, hyper_reduction=None, rolling_tolerance=None):
         self.model, self.state, self.recorder = model, state, recorder
-        self.rolling_tolerance = rolling_tolerance if model.rotations else None
+        self.rolling_tolerance = rolling_tolerance
         self.rolling: list[tuple[int, float]] = []
         self.lifting, self.hyper = lifting, hyper_reduction
         self.max_step_multiple, self.safety = int(max_step_multiple), safety
@@ -267,8 +267,8 @@ class _Runner:
         return rec
 
     def rolls(self) -> bool:
-        """Whether the last snapshot window rolled past the rolling tolerance (`rolling_ratio`),
-        so that no reduced stretch may follow it."""
+        """Whether the last snapshot window rolled past the rolling tolerance (`rolling_ratio`;
+        never without rotations, where it is 0), so that no reduced stretch may follow it."""
         if self.rolling_tolerance is None:
             return False
         value = rolling_ratio(self.model, self._snapshots.fields)
