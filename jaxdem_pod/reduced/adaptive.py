@@ -20,10 +20,10 @@ With rotations both schedules also guard against localisation by rolling (`rolli
 full-order snapshot window in which the spheres' rotation increments r Delta theta reach
 `rolling_tolerance` times their translation increments Delta u is not followed by a reduced
 stretch; the run stays full order (to the end of the cycle, or for another window). In the
-compression beam with rotations the ratio stays below 0.05 on the whole hardening branch and
-passes 0.35 once failure starts (step ~2800): there the motion of the next 50-250 steps lies
-40-75 % outside the span of the window's snapshots (all 99 modes, the lifting and the velocity
-included), and no basis of them follows the softening (docs/rotations.md section 9.5).
+compression beam with rotations the ratio is at most 0.055 on the hardening branch (to step
+2300) and 0.35-0.9 once the spheres roll in a band (from step 2800): there the motion of the next
+50-250 steps lies 40-75 % outside the span of the window's snapshots (all 99 modes, the lifting
+and the velocity included), and no basis of them follows the softening (docs/rotations.md 9.5).
 
 Switching keeps the state continuous (`enter_reduced`, `leave_reduced`):
 
