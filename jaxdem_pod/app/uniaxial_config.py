@@ -35,7 +35,8 @@ class UniaxialConfig:
              "compression 5.28e-4, 3.78e-4, 2.64e-4 s); each starts with `n_snapshots` full-order steps that "
              "collect snapshots, then runs reduced order to the end of the cycle. `indicator_tolerance` 0.02 was "
              "chosen from a sweep of 0.001-0.03 (NOTES.md). `rolling_tolerance` acts only with `model.rotations`: "
-             "failure by rolling is run full order (`reduced.adaptive.rolling_ratio`, docs/rotations.md 9.5). Checked: every cycle is longer than `n_snapshots`, "
+             "failure by rolling is run full order (`reduced.adaptive.rolling_ratio`; 0.1 against 0.05 and 0.2, "
+             "docs/rotations.md 9.5). Checked: every cycle is longer than `n_snapshots`, "
              "`modes <= n_snapshots`, and the largest `fixed_modes` is at most `fixed_snapshot_steps` (which is "
              "not checked against `time.steps`; the runner uses at most `time.steps` steps).")
 class AdaptiveConfig:

@@ -91,7 +91,7 @@ class AdaptiveRun:
     bases: the POD bases built at the updates; reduced_bases: the bases [3N, m'] the reduced
     stretches ran in (POD modes, the lifting columns and the switch velocity); rolling: [w, 2] rows
     (step at the end of the window, `rolling_ratio`) of the snapshot windows checked (none without
-    rotations or without a rolling tolerance)."""
+    a rolling tolerance; the ratio is 0 without rotations)."""
 
     state: dy.State
     recording: dy.Recording
