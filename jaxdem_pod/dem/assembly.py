@@ -14,7 +14,7 @@ a displacement. Its velocity is r omega (m/s), its generalised force T / r (N) a
 I / r^2 = (2/5) m (kg) (docs/rotations.md section 9).
 
 Forces: +F on sphere i, -F on sphere j (cpm-law 4.14); torques +T_i on i, +T_j on j
-(rotations.md 2.5). Units SI. DOF k < 3N is axis k % 3 of sphere k // 3; DOF 3N + k the rotation
+(rotations.md 2.5), which the law returns already divided by the radii (`cpm.slot_force`). Units SI. DOF k < 3N is axis k % 3 of sphere k // 3; DOF 3N + k the rotation
 about axis k % 3 of sphere k // 3.
 """
 from __future__ import annotations
@@ -36,22 +36,20 @@ def gather_motion(model, u, v) -> tuple[SlotMotion, SlotMotion | None]:
     """(bond motion, contact motion or None while every contact slot is padding) from full-order
     displacements u and velocities v ([3N], or [6N] with rotations; m, m/s)."""
     n = model.n_spheres
-    cols = [u[:3 * n].reshape(n, 3), v[:3 * n].reshape(n, 3)]
-    if model.rotations:
-        spin = v[3 * n:].reshape(n, 3)
-        cols += [spin, spin / model.radii[:, None], model.radii[:, None]]
-    # One row gather of (u, v[, r omega, omega, r]) per slot end: XLA:CPU gathers rows far faster
-    # than 12 scalar gathers, and the barrier keeps it from re-evaluating the prescribed motion
-    # inside them.
-    rows = jax.lax.optimization_barrier(jnp.concatenate(cols, axis=1))
+    # One row gather of (u, v) per slot end, and with rotations a second one of (r omega, 1 / r):
+    # XLA:CPU gathers rows far faster than scalar gathers, and with the spin in rows of its own the
+    # translation part of the law reads the same compact rows as without rotations (one 10-column
+    # row gather cost 4 % more per bond-step).
+    rows = jnp.concatenate([u[:3 * n].reshape(n, 3), v[:3 * n].reshape(n, 3)], axis=1)
+    spin_rows = (jnp.concatenate([v[3 * n:].reshape(n, 3), 1.0 / model.radii[:, None]], axis=1)
+                 if model.rotations else None)
 
     def motion(slots):
-        if not model.rotations:
-            d = rows[slots.j] - rows[slots.i]
-            return tuple(d[:, c] for c in range(3)), tuple(d[:, 3 + c] for c in range(3)), None
-        a, b = rows[slots.i], rows[slots.j]
-        d, s = b[:, :6] - a[:, :6], b[:, 6:12] + a[:, 6:12]
-        spin = sl.SlotSpin(surface=sl.split3(s[:, :3]), twist=sl.split3(s[:, 3:]), r_i=a[:, 12], r_j=b[:, 12])
+        d = rows[slots.j] - rows[slots.i]
+        spin = None
+        if spin_rows is not None:
+            a, b = spin_rows[slots.i], spin_rows[slots.j]
+            spin = sl.SlotSpin(spin_i=sl.split3(a[:, :3]), spin_j=sl.split3(b[:, :3]), inv_r_i=a[:, 3], inv_r_j=b[:, 3])
         return tuple(d[:, c] for c in range(3)), tuple(d[:, 3 + c] for c in range(3)), spin
 
     return motion(model.bonds), (motion(model.contacts) if model.contacts.live else None)
@@ -86,12 +84,13 @@ def scatter_forces(model, out_b: sl.SlotOutputs, out_c: sl.SlotOutputs) -> jax.A
     if not model.rotations:
         val = jnp.concatenate([jnp.concatenate([f, -f]) for f in (sl.stack3(o.force) for _, o in parts)])
         return jax.ops.segment_sum(val, idx, num_segments=n).reshape(-1)
-    # The barrier keeps XLA from recomputing the law inside each column of the scatter's operand.
+    # One [2S, 6] operand: two scatters, a transposed [6, 2S] operand or an interleaved one were
+    # slower on XLA:CPU (docs/rotations.md 9.4).
     val = jnp.concatenate([jnp.concatenate([jnp.concatenate([f, -f]), jnp.concatenate([ti, tj])], axis=1)
-                           for f, ti, tj in jax.lax.optimization_barrier(
-                               [(sl.stack3(o.force), sl.stack3(o.torque[0]), sl.stack3(o.torque[1])) for _, o in parts])])
+                           for f, ti, tj in ((sl.stack3(o.force), sl.stack3(o.torque[0]), sl.stack3(o.torque[1]))
+                                             for _, o in parts)])
     total = jax.ops.segment_sum(val, idx, num_segments=n)
-    return jnp.concatenate([total[:, :3].reshape(-1), (total[:, 3:] / model.radii[:, None]).reshape(-1)])
+    return jnp.concatenate([total[:, :3].reshape(-1), total[:, 3:].reshape(-1)])
 
 
 def internal_force(model, u, v, dt, bonds: sl.SlotHistory, contacts: sl.SlotHistory, step):

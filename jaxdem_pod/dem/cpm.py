@@ -135,7 +135,8 @@ class CpmLaw:
         iteration number (contacts made before `cohesive_threshold_iter` are cohesive, as in
         YADE); a pair without a live contact becomes one when d <= detection_factor (r_i + r_j).
         spin: the spheres' rotations (None: translations only); with it the shear strain is also
-        twisted and gets the spin terms, and the outputs carry the torques (docs/rotations.md 2)."""
+        twisted and gets the spin terms, and the outputs carry the torques over the radii
+        (`slot_force`; docs/rotations.md 2)."""
         sep = tuple(slots.sep0[c] + w[c] for c in range(3))
         d = jnp.sqrt(sl.dot3(sep, sep))
         inv_d = 1.0 / d
@@ -159,21 +160,29 @@ class CpmLaw:
         eps_n = (2.0 * sl.dot3(s_ref, dw) + sl.dot3(dw, dw)) / ((d + l0) * l0)
 
         # Shear: small-angle rotation of the stored vector, then the alpha-scaled increment (cpm-law 3.3, 3.4, 4.2).
-        ct = sl.cross3(h.eps_t, sl.cross3(h.n_prev, n))
+        a = sl.cross3(h.n_prev, n)
         alpha = slots.r_sum * inv_d
         rel = tuple(alpha * dv[c] for c in range(3))
-        if spin is not None:
-            # Ig2_Sphere_Sphere_ScGeom's surface velocities: -(r_i w_i + r_j w_j) x n, not scaled by alpha.
-            sxn = sl.cross3(spin.surface, n)
-            rel = tuple(rel[c] - sxn[c] for c in range(3))
         rn = sl.dot3(n, rel)
+        if spin is None:
+            ct = sl.cross3(h.eps_t, a)
+            rotated = tuple(h.eps_t[c] - ct[c] for c in range(3))
+        else:
+            # XLA:CPU computes each component of eps_t in a fusion of its own, recomputing there all
+            # it needs, so the spin terms are written so that a component needs few others.
+            # Ig2_Sphere_Sphere_ScGeom's surface velocities -(r_i w_i + r_j w_j) x n (not scaled by
+            # alpha) are normal to n: they leave rn = alpha dv.n unchanged.
+            sxn = sl.cross3(tuple(spin.spin_i[c] + spin.spin_j[c] for c in range(3)), n)
+            rel = tuple(rel[c] - sxn[c] for c in range(3))
+            # ScGeom::rotate: e' = e - e x a, then the first-order twist by the mean spin about the OLD
+            # normal, e' - e' x b with b = phi n_prev; with (e x a) x b = a (e.b) - e (a.b) and
+            # a.b = 0 that is e - e x (a + b) + a (e.b) (docs/rotations.md 2.2).
+            phi = 0.5 * dt * (spin.inv_r_i * sl.dot3(h.n_prev, spin.spin_i)
+                              + spin.inv_r_j * sl.dot3(h.n_prev, spin.spin_j))
+            eb = phi * sl.dot3(h.eps_t, h.n_prev)
+            cab = sl.cross3(h.eps_t, tuple(a[c] + phi * h.n_prev[c] for c in range(3)))
+            rotated = tuple(h.eps_t[c] - cab[c] + a[c] * eb for c in range(3))
         dt_over_l0 = dt / l0
-        rotated = tuple(h.eps_t[c] - ct[c] for c in range(3))
-        if spin is not None:
-            # ScGeom::rotate's second half: first-order twist by the mean spin about the OLD normal.
-            phi = 0.5 * dt * sl.dot3(h.n_prev, spin.twist)
-            cw = sl.cross3(rotated, tuple(phi * c for c in h.n_prev))
-            rotated = tuple(rotated[c] - cw[c] for c in range(3))
         eps_t = tuple(rotated[c] + dt_over_l0 * (rel[c] - rn * n[c]) for c in range(3))
 
         E, G = const.young, const.shear
@@ -213,17 +222,10 @@ class CpmLaw:
         if self.prestress:
             sigma_n = sigma_n - const.prestress
 
-        force = tuple(slots.area * (sigma_n * n[c] + sigma_t[c]) for c in range(3))
-        torque = None
-        if spin is not None:
-            # The force acts at the middle of the overlap (or gap): arms r - pen / 2 along n, both
-            # torques with the same sign; the normal force has none.
-            moment = sl.cross3(n, tuple(slots.area * c for c in sigma_t))
-            half_pen = 0.5 * (slots.r_sum - d)
-            torque = tuple(tuple((r - half_pen) * c for c in moment) for r in (spin.r_i, spin.r_j))
         new = sl.SlotHistory(active=h.active, cohesive=h.cohesive, l0=l0, w0=h.w0, n_prev=n, eps_t=eps_t,
                           eps_t_pl=eps_t_pl, kappa=kappa, eps_n_pl=eps_n_pl)
         if self.permanent:
+            force, torque = slot_force(slots, n, sigma_n, sigma_t, d, spin)
             none = jnp.zeros_like(h.active)
             return sl.SlotOutputs(force=force, eps_n=eps_n, sigma_n=sigma_n, sigma_t=sigma_t, omega=omega,
                                active=h.active, removed=none, created=none, torque=torque), new
@@ -234,10 +236,32 @@ class CpmLaw:
         new = sl.SlotHistory(active=active, cohesive=keep(new.cohesive, False), l0=keep(l0, 1.0), w0=keep3(new.w0, 0.0),
                           n_prev=keep3(n, 0.0), eps_t=keep3(eps_t, 0.0), eps_t_pl=keep3(eps_t_pl, 0.0),
                           kappa=keep(kappa, 0.0), eps_n_pl=keep(eps_n_pl, 0.0))
+        # A kept slot's force and torque from its kept history (eps_t, n): the same values, but XLA:CPU
+        # then reads the stored history instead of recomputing the whole shear strain inside each
+        # column of the scatter's operand (without this the general law cost 1.6x more with rotations).
+        kept = tuple(k * (G * (new.eps_t[c] - h.eps_t_pl[c])) for c in range(3))
+        force, torque = slot_force(slots, new.n_prev, sigma_n, kept, d, spin)
         out = sl.SlotOutputs(force=keep3(force, 0.0), eps_n=eps_n, sigma_n=sigma_n, sigma_t=sigma_t, omega=omega,
                           active=active, removed=removed, created=created,
                           torque=None if torque is None else tuple(keep3(t, 0.0) for t in torque))
         return out, new
+
+
+def slot_force(slots: sl.Slots, n: sl.Vec3, sigma_n, sigma_t: sl.Vec3, d, spin: sl.SlotSpin | None):
+    """(force on sphere i (N), and with `spin` the generalised torques (T_i / r_i, T_j / r_j) (N), or
+    None) of slots with unit normal n, stresses sigma_n, sigma_t (Pa) and centre distance d (m).
+
+    The force A (sigma_n n + sigma_t) acts at the middle of the overlap (or gap), arms r - pen / 2
+    along n: T = (r - pen / 2) n x A sigma_t on both spheres, the same sign (the normal force has no
+    torque; docs/rotations.md 2.5). Divided by r here, as the rotations r theta need it, so the
+    arm is 1 - (pen / 2) / r.
+    """
+    force = tuple(slots.area * (sigma_n * n[c] + sigma_t[c]) for c in range(3))
+    if spin is None:
+        return force, None
+    moment = sl.cross3(n, tuple(slots.area * c for c in sigma_t))
+    half_pen = 0.5 * (slots.r_sum - d)
+    return force, tuple(tuple((1.0 - half_pen * inv_r) * c for c in moment) for inv_r in (spin.inv_r_i, spin.inv_r_j))
 
 
 def _concrete(x):

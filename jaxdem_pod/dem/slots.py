@@ -134,23 +134,23 @@ class SlotOutputs:
     active: jax.Array
     removed: jax.Array
     created: jax.Array
-    torque: tuple | None = None  # with rotations: (torque on i, torque on j), N m, each a Vec3
+    torque: tuple | None = None  # with rotations: (T_i / r_i, T_j / r_j), torques over the radii (N), each a Vec3
 
 
 @pytree_dataclass
 class SlotSpin:
     """What a slot's law needs of the spheres' rotations (docs/rotations.md 2.2-2.5).
 
-    surface: r_i omega_i + r_j omega_j (m/s), the spin term of the shear increment; twist:
-    omega_i + omega_j (rad/s), whose component along the old normal twists the stored shear
-    strain; both (x, y, z) of [S], from the angular velocities of the half step before this one.
-    r_i, r_j: the radii [S] (m), for the torque arms.
+    spin_i, spin_j: r omega of sphere i and of sphere j (m/s), (x, y, z) of [S], from the angular
+    velocities of the half step before this one; inv_r_i, inv_r_j: 1 / r [S] (1/m). The law forms
+    the spin term of the shear increment, r_i omega_i + r_j omega_j, the twist about the old normal
+    from omega = (r omega) / r, and the torques' arms over r.
     """
 
-    surface: Vec3
-    twist: Vec3
-    r_i: jax.Array
-    r_j: jax.Array
+    spin_i: Vec3
+    spin_j: Vec3
+    inv_r_i: jax.Array
+    inv_r_j: jax.Array
 
 
 def zeros3(s: int) -> Vec3:
