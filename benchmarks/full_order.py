@@ -74,26 +74,38 @@ def _device_bytes() -> int:
     return int(sum(a.nbytes for a in jax.live_arrays()))
 
 
-def timed_chunk(model, cmap, rec, steps: int, reps: int = 3):
-    """(best wall s, best cpu s, compile s, device bytes) of one compiled chunk of `steps` steps
-    (blocks of 10) of dynamics.run_chunk from rest."""
+def compiled_chunk(model, cmap, rec, steps: int):
+    """(call, compile s, device bytes): one compiled chunk of `steps` steps (blocks of 10) of
+    dynamics.run_chunk from rest, run once; call() runs it again and waits for it."""
     state = dy.initial_state(model, cmap)
     block = 10 if steps % 10 == 0 else 1
     t0 = time.perf_counter()
     fn = dy.run_chunk_jit.lower(model, cmap, rec, 1, steps // block, block, state).compile()
     compile_s = time.perf_counter() - t0
-    out = fn(model, cmap, rec, state)
-    jax.block_until_ready(out)
+    call = lambda: jax.block_until_ready(fn(model, cmap, rec, state))  # noqa: E731
+    out = call()
     dev_peak = _device_bytes()
     del out
-    best_w = best_c = np.inf
+    return call, compile_s, dev_peak
+
+
+def interleaved(calls, reps: int = 3):
+    """[(best wall s, best cpu s)] of each call, the calls run in turn within each of `reps`
+    rounds, so that load from elsewhere on the machine falls on all of them alike."""
+    best = [[np.inf, np.inf] for _ in calls]
     for _ in range(reps):
-        t0, c0 = time.perf_counter(), time.process_time()
-        out = fn(model, cmap, rec, state)
-        jax.block_until_ready(out)
-        best_w = min(best_w, time.perf_counter() - t0)
-        best_c = min(best_c, time.process_time() - c0)
-        del out
+        for b, call in zip(best, calls):
+            t0, c0 = time.perf_counter(), time.process_time()
+            call()
+            b[0], b[1] = min(b[0], time.perf_counter() - t0), min(b[1], time.process_time() - c0)
+    return [tuple(b) for b in best]
+
+
+def timed_chunk(model, cmap, rec, steps: int, reps: int = 3):
+    """(best wall s, best cpu s, compile s, device bytes) of one compiled chunk of `steps` steps
+    (blocks of 10) of dynamics.run_chunk from rest."""
+    call, compile_s, dev_peak = compiled_chunk(model, cmap, rec, steps)
+    (best_w, best_c), = interleaved([call], reps)
     return best_w, best_c, compile_s, dev_peak
 
 

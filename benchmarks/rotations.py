@@ -1,12 +1,14 @@
 """Cost per bond-step of the full-order step with rotations (`[model] rotations = true`) against
 the translation-only step, on the beam of Application 3 (experiments/uniaxial_compression.toml).
 
-    .venv/bin/python benchmarks/rotations.py [--steps 1000] [--reps 3]
+    .venv/bin/python benchmarks/rotations.py [--steps 1000] [--reps 5] [--laws permanent,general]
 
-Both run the same compiled chunk (`dynamics.run_chunk`, the app's recorder: probe, the driven
-face's reaction, fields every 10 steps, bond energy) from rest, on the permanent-bond law the
-config selects and on the general law (creation and removal masks kept). Prints best-of-reps wall
-and cpu ns per bond-step and the ratio with / without rotations measured in the same run.
+Every case runs the same compiled chunk (`dynamics.run_chunk`, the app's recorder: probe, the
+driven face's reaction, fields every 10 steps, bond energy) from rest, on the permanent-bond law
+the config selects and on the general law (creation and removal masks kept). All cases are
+compiled first and then timed in turn, round after round (`full_order.interleaved`), so that load
+from elsewhere falls on all alike. Prints best-of-reps wall and cpu ns per bond-step and the
+ratio with / without rotations measured in the same run.
 """
 from __future__ import annotations
 
@@ -21,25 +23,27 @@ from jaxdem_pod.dem import dynamics as dy, model as md
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "benchmarks"))
-from full_order import timed_chunk  # noqa: E402
+from full_order import compiled_chunk, interleaved  # noqa: E402
 
 
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--steps", type=int, default=1000)
-    p.add_argument("--reps", type=int, default=3)
+    p.add_argument("--reps", type=int, default=5)
     p.add_argument("--laws", default="permanent,general")
     a = p.parse_args(argv)
-    rows = []
+    cases = []
     for law in a.laws.split(","):
         for rotations in (False, True):
             cfg = C.load_config(ROOT / "experiments" / "uniaxial_compression.toml",
                                 [f"model.rotations={str(rotations).lower()}"])
             setup = build_setup(cfg)
             model = setup.model if law == "permanent" else md.with_general_law(setup.model)
-            wall, cpu, comp, _ = timed_chunk(model, dy.full_map(model), setup.recorder(), a.steps, a.reps)
-            per = 1e9 / (a.steps * model.bonds.size)
-            rows.append((law, rotations, wall * per, cpu * per, comp))
+            call, comp, _ = compiled_chunk(model, dy.full_map(model), setup.recorder(), a.steps)
+            cases.append((law, rotations, call, comp))
+    per = 1e9 / (a.steps * setup.model.bonds.size)
+    rows = [(law, rotations, wall * per, cpu * per, comp) for (law, rotations, _, comp), (wall, cpu)
+            in zip(cases, interleaved([c[2] for c in cases], a.reps))]
     print(f"beam, {setup.model.bonds.size} bonds, {a.steps} steps, best of {a.reps}")
     print("| bond law | rotations | wall ns/bond-step | cpu ns/bond-step | compile s | wall ratio | cpu ratio |")
     print("|---|---|---|---|---|---|---|")
