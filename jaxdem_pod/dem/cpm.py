@@ -238,7 +238,7 @@ class CpmLaw:
                           kappa=keep(kappa, 0.0), eps_n_pl=keep(eps_n_pl, 0.0))
         # A kept slot's force and torque from its kept history (eps_t, n): the same values, but XLA:CPU
         # then reads the stored history instead of recomputing the whole shear strain inside each
-        # column of the scatter's operand (without this the general law cost 1.6x more with rotations).
+        # column of the scatter's operand (without this the general law cost 1.7x more with rotations, 1.1x without).
         kept = tuple(k * (G * (new.eps_t[c] - h.eps_t_pl[c])) for c in range(3))
         force, torque = slot_force(slots, new.n_prev, sigma_n, kept, d, spin)
         out = sl.SlotOutputs(force=keep3(force, 0.0), eps_n=eps_n, sigma_n=sigma_n, sigma_t=sigma_t, omega=omega,
