@@ -46,12 +46,19 @@ def case_result(rec: dy.Recording, timings: dict, *, probe: int = 0, stress=None
     if rec.sphere_damage is not None:
         extra["damage_fields"] = rec.sphere_damage
         units["extra/damage_fields"] = "1"
+    attrs = dict(attrs or {})
+    balance = rec.energy_balance()
+    if balance is not None:
+        # Energy created by the law (YADE's CPM at large slip, docs/rotations.md 7): flagged, not fixed.
+        extra["external_work"], extra["dissipation"], bad = balance
+        units.update({"extra/external_work": "J", "extra/dissipation": "J"})
+        attrs["energy_balance_violation_step"] = -1 if bad is None else bad
     return io.CaseResult(
         time=rec.time, probe_displacement=rec.probe_displacement[:, probe],
         probe_velocity=rec.probe_velocity[:, probe], probe_acceleration=rec.probe_acceleration[:, probe],
         kinetic_energy=rec.kinetic_energy, fields=fields.reshape(n_frames, -1, 3),
         field_steps=rec.field_steps, stress=stress, strain=strain, modes=modes, pod_values=pod_values,
-        dt=dt, error_estimate=error_estimate, extra=extra, units=units, attrs=attrs or {},
+        dt=dt, error_estimate=error_estimate, extra=extra, units=units, attrs=attrs,
         wall_time_s=float(timings.get("wall_time_s", 0.0)), compile_time_s=float(timings.get("compile_time_s", 0.0)),
     )
 
@@ -122,7 +129,13 @@ class Context:
         return results
 
     def write(self, case: str, result: io.CaseResult) -> None:
-        """Store a finished case (and, with --vtk, its fields as a ParaView series in DIR/vtk/)."""
+        """Store a finished case (and, with --vtk, its fields as a ParaView series in DIR/vtk/); warn
+        on stderr when its energy balance is violated (`dem.energy`)."""
+        bad = int(result.attrs.get("energy_balance_violation_step", -1))
+        if bad >= 0:
+            print(f"warning: {case}: the stored energy (kinetic + bond) exceeds the work of the loads from step "
+                  f"{bad} on: energy created by the contact law, results after it are not physical "
+                  f"(docs/rotations.md section 7)", file=sys.stderr, flush=True)
         self.writer.write_case(case, result)
         io.delete_checkpoint(self.writer, case)
         if self.vtk:
@@ -130,10 +143,9 @@ class Context:
             if self._specimen is None:
                 self._specimen = sp.load_packing(self.config.specimen.path)
             stem = case.replace("/", "_")
-            damage = result.extra.get("damage_fields")
             vtk.write_vtk_series(self.out_dir / "vtk" / f"{self.config.name}_{stem}", stem, self._specimen.positions,
                                  self._specimen.radii, result.fields, result.field_steps * self.config.time.dt,
-                                 point_data=None if damage is None else {"damage": damage})
+                                 point_data=vtk.case_point_data(result.extra, self._specimen.radii))
 
     def read(self, case: str) -> io.CaseResult:
         return self.writer.read_case(case)

@@ -1,7 +1,8 @@
 """ParaView output: a time series of VTK XML UnstructuredGrid files plus a .pvd index.
 
 Each sphere is one point (the deformed centre x0 + u) with one VTK_VERTEX cell, carrying the
-point data ``radius`` (m), ``displacement`` (m) and any extra per-sphere fields. In ParaView,
+point data ``radius`` (m), ``displacement`` (m) and any extra per-sphere fields (a results case's:
+``damage``, and ``rotation`` (rad) with rotations, `case_point_data`). In ParaView,
 open the .pvd and use the Point Gaussian representation with ``radius`` as the scale array
 to see spheres.
 """
@@ -60,6 +61,20 @@ def write_vtk_series(directory, stem: str, positions0, radii, frames, times,
     pvd = directory / f"{stem}.pvd"
     atomic_write_text(pvd, pvd_text(names, times))
     return pvd
+
+
+def case_point_data(extra: Mapping[str, np.ndarray], radii) -> dict[str, np.ndarray]:
+    """The per-sphere point data of a results case's ``extra`` arrays: ``damage`` (1, mean bond
+    damage, from ``damage_fields``) and, with rotations, ``rotation`` (rad, [F, N, 3]: the
+    rotation vector theta, the sum of omega dt, from ``rotation_fields`` = r theta over the radii
+    [N], m). theta is a rotation only while the rotations stay small or about one axis; the
+    engine never needs an orientation (docs/rotations.md 3.2)."""
+    data = {}
+    if extra.get("damage_fields") is not None:
+        data["damage"] = np.asarray(extra["damage_fields"])
+    if extra.get("rotation_fields") is not None:
+        data["rotation"] = np.asarray(extra["rotation_fields"]) / np.asarray(radii, float)[None, :, None]
+    return data
 
 
 def _check(x0, radii, frames, times, extras) -> None:

@@ -24,7 +24,7 @@ import numpy as np
 from ..pytree import pytree_dataclass, static_field
 from . import assembly as asm
 from .assembly import contact_constants, internal_force
-from . import cpm
+from . import cpm, energy
 from . import slots as sl
 from .loads import PrescribedMotion
 from .driver import ChunkedRun, ChunkInfo, Recording, SimulationBlowUp, drive, signature
@@ -236,8 +236,8 @@ def leapfrog_step(model: Model, cmap, recorder: Recorder, k: int, state: State):
 
     rows = recorder.probe_dofs
     on_step = 0.5 * (state.qdot + qdot)
-    mass = model.dof_masses()
-    ke = cmap.kinetic_energy(on_step) + 0.5 * jnp.sum(jnp.where(free, 0.0, mass * vp_on * vp_on))
+    ke_prescribed = energy.prescribed_kinetic_energy(model, vp_on)
+    ke = cmap.kinetic_energy(on_step) + ke_prescribed
     rec = {
         "probe_displacement": jnp.where(free[rows], cmap.displacement_rows(state.q, rows), up[rows]),
         "probe_velocity": jnp.where(free[rows], cmap.rows(on_step, rows), vp_on[rows]),
@@ -261,6 +261,8 @@ def leapfrog_step(model: Model, cmap, recorder: Recorder, k: int, state: State):
         const = contact_constants(model)
         rec["bond_energy"] = (jnp.sum(cpm.elastic_energy(const, model.bonds, bonds, out_b))
                               + jnp.sum(cpm.elastic_energy(const, model.contacts, contacts, out_c)))
+        rec.update(load_work=energy.load_work(model, out_b, out_c, vp_on, energy.ahead_velocity(model, state.n * model.dt, dt),
+                                              dt), prescribed_kinetic_energy=ke_prescribed)
     return State(q=q, qdot=qdot, bonds=bonds, contacts=contacts, n=state.n + k), rec
 
 
@@ -269,7 +271,7 @@ def _rotation_records(model: Model, cmap, rows, on_step, vp_on) -> dict:
     (J, prescribed spins included) on the step."""
     n3, free = 3 * model.n_spheres, model.free
     rot = rows + n3
-    omega = jnp.where(free[rot], cmap.rows(on_step, rot), vp_on[rot]) / model.radii[rows // 3]
+    omega = jnp.where(free[rot], cmap.rows(on_step, rot), vp_on[rot]) / jnp.asarray(model.radii)[rows // 3]
     v = jnp.where(free, cmap.velocity(on_step), vp_on)[n3:]
     return {"probe_angular_velocity": omega,
             "rotational_kinetic_energy": 0.5 * jnp.sum(model.dof_masses()[n3:] * v * v)}

@@ -9,6 +9,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ..pytree import pytree_dataclass, static_field
+from . import energy
 
 
 @pytree_dataclass
@@ -67,6 +68,9 @@ class Recording:
     # With rotations (fields are then [F, 6N]: u, then r theta, m):
     probe_angular_velocity: np.ndarray | None = None  # [n, P, 3] rad/s
     rotational_kinetic_energy: np.ndarray | None = None  # [n] J, included in kinetic_energy
+    # With energy (dem.energy): the work of the prescribed motion in each step, the prescribed DOFs' share of kinetic_energy
+    load_work: np.ndarray | None = None  # [n] J
+    prescribed_kinetic_energy: np.ndarray | None = None  # [n] J
 
     FRAME_FIELDS = ("fields", "field_steps", "sphere_damage")
 
@@ -102,7 +106,8 @@ class Recording:
             bond_energy=recs.get("bond_energy"), fields=np.asarray(fields),
             field_steps=n_first + k * block * np.arange(n_blocks), sphere_damage=recs.get("sphere_damage_frames"),
             slot_forces=recs.get("slot_forces"), probe_angular_velocity=recs.get("probe_angular_velocity"),
-            rotational_kinetic_energy=recs.get("rotational_kinetic_energy"),
+            rotational_kinetic_energy=recs.get("rotational_kinetic_energy"), load_work=recs.get("load_work"),
+            prescribed_kinetic_energy=recs.get("prescribed_kinetic_energy"),
         )
 
     @staticmethod
@@ -111,6 +116,14 @@ class Recording:
             vals = [getattr(p, name) for p in parts]
             return None if vals[0] is None else np.concatenate(vals)
         return Recording(**{f.name: cat(f.name) for f in dataclasses.fields(Recording)})
+
+    def energy_balance(self, tolerance: float = energy.BALANCE_TOLERANCE):
+        """(W [n], D [n], first step whose dissipation is below -tolerance of the run's energy, or
+        None) of a recording with energy records (`dem.energy.balance`, J); None without them."""
+        if self.load_work is None or self.bond_energy is None:
+            return None
+        return energy.balance(self.steps, self.load_work, self.kinetic_energy, self.prescribed_kinetic_energy,
+                              self.bond_energy, tolerance)
 
     def first_bad_step(self, ke_limit: float | None = None) -> int | None:
         """The first step whose records are non-finite or whose kinetic energy exceeds ke_limit (J)."""

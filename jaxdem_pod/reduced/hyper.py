@@ -2,7 +2,9 @@
 
 The reduced force is a sum over slots e (bonds and late-contact slots) of their projected
 contributions, f_q = Phi^T f = sum_e g_e with g_e = (Phi_i - Phi_j)^T F_e, F_e the slot's force on
-sphere i (N) and Phi_i the three rows of the basis for sphere i. ECSW (Farhat et al. 2014) keeps a
+sphere i (N) and Phi_i the three rows of the basis for sphere i. With rotations (`Model.rotations`,
+DOFs [u; r theta]) the slot's torques enter too: g_e += R_i^T T_e,i / r_i + R_j^T T_e,j / r_j, R_i
+the three rotation rows of sphere i (the generalised force of r theta is T / r, dem.assembly). ECSW (Farhat et al. 2014) keeps a
 small set E of slots with weights w_e >= 0 such that, over training snapshots t,
 
     || sum_e w_e g_e(t) - sum_e g_e(t) ||  <=  tau || sum_e g_e(t) ||            (norm over t and modes)
@@ -35,11 +37,27 @@ from . import rom
 from .rom import ReducedMap
 
 
-def slot_contributions(basis, slots: sl.Slots, force) -> jax.Array:
+def slot_contributions(basis, slots: sl.Slots, force, torque=None, radii=None) -> jax.Array:
     """g_e = (Phi_i - Phi_j)^T F_e [S, m] (N) for slot forces F_e on sphere i ((x, y, z) of [S] or
-    [S, 3]; cpm-law 4.14)."""
+    [S, 3]; cpm-law 4.14). With rotations (basis [6N, m]): torque, the slot's (torque on i, torque
+    on j) (N m, `SlotOutputs.torque`), and radii [N] (m) add R_i^T T_i / r_i + R_j^T T_j / r_j."""
     force = sl.stack3(force) if isinstance(force, tuple) else force
-    return -jnp.einsum("sk,skm->sm", force, rom.slot_differences(basis, slots))
+    g = -jnp.einsum("sk,skm->sm", force, rom.slot_differences(basis, slots))
+    if torque is None:
+        return g
+    radii = jnp.asarray(radii)
+    n = radii.shape[0]
+    rot = jnp.asarray(basis)[3 * n:].reshape(n, 3, -1)
+    for idx, t in zip((slots.i, slots.j), torque):
+        g = g + jnp.einsum("sk,skm->sm", sl.stack3(t) / radii[idx][:, None], rot[idx])
+    return g
+
+
+def _contributions(model, basis, slots: sl.Slots, out: sl.SlotOutputs) -> jax.Array:
+    """`slot_contributions` of one slot set's law outputs (with the torques when the spheres rotate)."""
+    if not model.rotations:
+        return slot_contributions(basis, slots, out.force)
+    return slot_contributions(basis, slots, out.force, out.torque, model.radii)
 
 
 @functools.partial(jax.jit, static_argnames=("k", "n_frames", "stride"))
@@ -50,8 +68,8 @@ def _training_scan(model, cmap, basis, state, k, n_frames, stride):
     def frame(s, _):
         # The slot forces the next step will apply: the same force call as in leapfrog_step.
         _, _, _, (out_b, out_c), _ = dy.step_force(model, cmap, s, k)
-        g = jnp.concatenate([slot_contributions(basis, model.bonds, out_b.force),
-                             slot_contributions(basis, model.contacts, out_c.force)])
+        g = jnp.concatenate([_contributions(model, basis, model.bonds, out_b),
+                             _contributions(model, basis, model.contacts, out_c)])
         s, _ = jax.lax.scan(lambda c, _: step(c), s, None, length=stride)
         return s, g
 
@@ -281,11 +299,11 @@ def sub_model(model: dy.Model, rmap: ReducedMap, sampling: Sampling, keep_sphere
     # m DOFs where Phi is best conditioned (pivoted QR of Phi_f^T): their spheres make q recoverable.
     free_dofs = np.flatnonzero(free)
     piv = scipy.linalg.qr(phi[free_dofs].T, pivoting=True, mode="r")[1]
-    recon = free_dofs[piv[: phi.shape[1]]] // 3
+    recon = free_dofs[piv[: phi.shape[1]]] % (3 * n) // 3  # DOF 3N + k is a rotation of sphere k // 3
     spheres = np.unique(np.concatenate([
         np.asarray(model.bonds.i)[bonds_keep], np.asarray(model.bonds.j)[bonds_keep],
         np.asarray(model.contacts.i)[cont_keep], np.asarray(model.contacts.j)[cont_keep],
-        np.flatnonzero(~free.reshape(n, 3).all(axis=1)), recon, np.asarray(keep_spheres, np.int64),
+        np.flatnonzero(~free[:3 * n].reshape(n, 3).all(axis=1)), recon, np.asarray(keep_spheres, np.int64),
     ]).astype(np.int64))
     # At least one (inert) contact slot so that every array of the step keeps a non-zero size.
     cap_b, cap_c, cap_n = capacity or (bonds_keep.size, max(1, cont_keep.size), spheres.size)
@@ -296,7 +314,13 @@ def sub_model(model: dy.Model, rmap: ReducedMap, sampling: Sampling, keep_sphere
     index[spheres] = np.arange(spheres.size)
     dofs = (3 * spheres[:, None] + np.arange(3)[None, :]).ravel()
     pad_n = cap_n - spheres.size
-    padded = lambda a, fill: np.concatenate([a, np.full((3 * pad_n,) + a.shape[1:], fill, a.dtype)])  # noqa: E731
+
+    def padded(a, fill):
+        """The sub-model's rows of a full-model DOF array a [3N or 6N, ...] (translations, then the
+        rotations with them), each block padded to the capacity with `fill`."""
+        blocks = [dofs] if not model.rotations else [dofs, 3 * n + dofs]
+        return np.concatenate([np.concatenate([a[b], np.full((3 * pad_n,) + a.shape[1:], fill, a.dtype)])
+                               for b in blocks])
 
     x0 = np.concatenate([np.asarray(model.x0)[spheres], np.zeros((pad_n, 3))])
     radii = np.concatenate([np.asarray(model.radii)[spheres], np.full(pad_n, float(np.asarray(model.radii)[0]))])
@@ -304,16 +328,16 @@ def sub_model(model: dy.Model, rmap: ReducedMap, sampling: Sampling, keep_sphere
     contacts = sl.pad_slots(sl.subset_slots(model.contacts, cont_keep, index, cont_w), cap_c)
     lp = model.loads
     loads = dataclasses.replace(
-        lp, prescribed=jnp.asarray(padded(np.asarray(lp.prescribed)[dofs], True)),
-        sine_amplitude=jnp.asarray(padded(np.asarray(lp.sine_amplitude)[:, dofs].T, 0.0).T),
-        velocity=jnp.asarray(padded(np.asarray(lp.velocity)[dofs], 0.0)))
+        lp, prescribed=jnp.asarray(padded(np.asarray(lp.prescribed), True)),
+        sine_amplitude=jnp.asarray(padded(np.asarray(lp.sine_amplitude).T, 0.0).T),
+        velocity=jnp.asarray(padded(np.asarray(lp.velocity), 0.0)))
     volumes = np.concatenate([np.asarray(model.volumes)[spheres], np.full(pad_n, float(np.asarray(model.volumes)[0]))])
     sub = dataclasses.replace(model, x0=jnp.asarray(x0), radii=jnp.asarray(radii), volumes=jnp.asarray(volumes),
                               bonds=bonds, contacts=contacts, loads=loads)
     # Full reduced mass: only the force is hyper-reduced, so the kinetic energy and the stable
     # step are exactly those of the plain reduced model.
-    basis = padded(phi[dofs], 0.0)
-    cmap = rom.with_slots(sub, jnp.asarray(basis), padded(np.asarray(rmap.u_ref)[dofs], 0.0), rmap.mass, rmap.mass_inv)
+    basis = padded(phi, 0.0)
+    cmap = rom.with_slots(sub, jnp.asarray(basis), padded(np.asarray(rmap.u_ref), 0.0), rmap.mass, rmap.mass_inv)
     observed = np.flatnonzero(np.asarray(sub.free))
     recover = np.linalg.pinv(basis[observed])
     return SubModel(model=sub, cmap=cmap, spheres=spheres, observed=observed, recover=recover,

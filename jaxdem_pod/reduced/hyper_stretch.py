@@ -84,6 +84,11 @@ class HyperStretches:
 
     def __init__(self, model: dy.Model, tolerance: float = 1e-2, *, frames: int = 20, zone: float = 0.8,
                  keep_spheres=(), margin: float = 1.3):
+        if model.rotations:
+            # contributions_from_forces trains on recorded slot forces only; the torques are not recorded.
+            raise ValueError("hyper-reduced mode updates: not available with rotations (the training uses the "
+                             "recorded slot forces, which carry no torques); run the adaptive case without "
+                             "hyper_reduction")
         self.model, self.tolerance, self.frames, self.zone = model, float(tolerance), int(frames), float(zone)
         self.keep_spheres, self.margin = np.asarray(keep_spheres, np.int64), float(margin)
         self.sampling: hyper.Sampling | None = None

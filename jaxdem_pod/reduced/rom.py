@@ -60,7 +60,8 @@ class SlotBasis:
 
 
 def slot_differences(basis, slots) -> jax.Array:
-    """B_s = Phi_j - Phi_i [S, 3, m] of each slot (i, j) of basis [3N, m]."""
+    """B_s = Phi_j - Phi_i [S, 3, m] of each slot (i, j) of basis [3N, m] (of a [6N, m] basis with
+    rotations: its translation rows, the first 3N)."""
     phi = jnp.asarray(basis).reshape(-1, 3, basis.shape[1])
     return phi[slots.j] - phi[slots.i]
 
