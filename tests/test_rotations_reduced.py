@@ -98,7 +98,7 @@ def hyper_case(block):
     model, driven, probe = block
     basis = _pod(model, 300, 6)
     rmap = rom.reduced_map(model, basis)
-    rec = dy.make_recorder(model.n_spheres, [probe], [driven], field_stride=10)
+    rec = dy.make_recorder(model.n_spheres, [probe], [driven], field_stride=10, work=True)
     _, plain, _ = dy.simulate(model, rmap, dy.initial_state(model, rmap), 400, rec)
     g = hyper.training_contributions(model, rmap, rmap.basis, dy.initial_state(model, rmap), 400, 5)
 
@@ -172,7 +172,7 @@ def test_vmapped_rotating_sweep_equals_looped_runs(cluster):
     models = sweep.material_batch(model, density=(4000.0, 5200.0))
     cmaps = [dy.full_map(m) for m in models]
     states = [dy.initial_state(m, c) for m, c in zip(models, cmaps)]
-    rec = dy.make_recorder(4, [1], [[3]], field_stride=10)
+    rec = dy.make_recorder(4, [1], [[3]], field_stride=10, work=True)
     _, batch, _ = sweep.run_batch(models, cmaps, states, 60, rec, chunk=30)
     for m, c, s, r in zip(models, cmaps, states, batch):
         _, single, _ = dy.simulate(m, c, s, 60, rec, chunk=30)
@@ -191,7 +191,7 @@ def test_checkpointed_rotating_run_resumes_bit_for_bit(cluster, tmp_path, monkey
     uninterrupted run's bit for bit."""
     model = cluster
     cfg = load_config(BEAM, ["time.chunk=50", "run.checkpoint_every=1"])
-    rec = dy.make_recorder(4, [1], [[3]], field_stride=10)
+    rec = dy.make_recorder(4, [1], [[3]], field_stride=10, work=True)
     cmap = dy.full_map(model)
 
     def run(out, resume=False):
@@ -270,7 +270,7 @@ def test_energy_balance_of_the_rotating_block(block):
     dissipation grows from zero (D(299) = 0.45 W(299) measured), never below -1e-4 of the work;
     with local damping 0.3 it is larger. No warning either way."""
     model, driven, probe = block
-    rec = dy.make_recorder(model.n_spheres, [probe], [driven], field_stride=50)
+    rec = dy.make_recorder(model.n_spheres, [probe], [driven], field_stride=50, work=True)
     last = []
     for damping in (0.0, 0.3):
         m = md.model_with_damping(model, damping)
@@ -282,16 +282,16 @@ def test_energy_balance_of_the_rotating_block(block):
     assert 0 < last[0] < last[1]
 
 
-def test_energy_balance_flags_created_energy(cluster):
+def test_energy_balance_flags_created_energy(cluster, capsys):
     """A bond left with 200 times the yield strain y/G as 'elastic' shear strain (what YADE's return
     keeps once the slip per step exceeds y/G, docs/rotations.md 7.2) pushes its spheres with the
     capped force over the whole excess: the kinetic energy passes the bond energy it started with,
-    with no work done (the driven sphere at rest). The balance flags it, and so does the results
-    case; the cluster at rest does not."""
+    with no work done (the driven sphere at rest). The balance flags it, the results case stores
+    the step and the app warns on stderr; the cluster at rest does not."""
     model = dataclasses.replace(cluster, loads=dataclasses.replace(cluster.loads,
                                                                    sine_amplitude=0 * cluster.loads.sine_amplitude))
     cmap = dy.full_map(model)
-    rec = dy.make_recorder(4, [1], [[3]], field_stride=10)
+    rec = dy.make_recorder(4, [1], [[3]], field_stride=10, work=True)
     at_rest = dy.simulate(model, cmap, dy.initial_state(model, cmap), 200, rec)[1]
     assert at_rest.energy_balance()[2] is None
     const = dy.contact_constants(model)
@@ -309,13 +309,18 @@ def test_energy_balance_flags_created_energy(cluster):
     assert result.attrs["energy_balance_violation_step"] == bad
     np.testing.assert_array_equal(result.extra["dissipation"], dissipation)
     assert case_result(at_rest, {}).attrs["energy_balance_violation_step"] == -1
+    Context.warn_energy("pair", case_result(at_rest, {}))
+    assert capsys.readouterr().err == ""
+    Context.warn_energy("pair", result)
+    assert f"warning: pair: the stored energy (kinetic + bond) exceeds the work of the loads from step {bad} " \
+        in capsys.readouterr().err
 
 
 def test_energy_balance_holds_for_the_driven_cluster(cluster):
     """The driven cluster (elastic, undamped, 400 steps): the work of the loads equals the kinetic
     plus bond energy to 4e-4 of the work (dem.energy); with local damping 0.3 the dissipation is
     positive and far larger. No warning."""
-    rec = dy.make_recorder(4, [1], [[3]], field_stride=10)
+    rec = dy.make_recorder(4, [1], [[3]], field_stride=10, work=True)
     spread = []
     for damping in (0.0, 0.3):
         m = md.model_with_damping(cluster, damping)

@@ -28,10 +28,13 @@ class Setup:
     def recorder(self, field_stride: int | None = None, groups=None, *, energy: bool = True,
                  sphere_damage: bool = True) -> dy.Recorder:
         """The experiment's recorder: its probe, the driven group's force (or ``groups``) and the
-        fields every ``field_stride`` steps (default output.field_stride)."""
+        fields every ``field_stride`` steps (default output.field_stride); with energy and
+        rotations also the work of the loads (the energy balance, `dem.energy`: YADE's CPM with
+        rotations can create energy, docs/rotations.md 9.6; translation-only runs keep their cost)."""
         stride = self.config.output.field_stride if field_stride is None else field_stride
         return dy.make_recorder(self.specimen.n_spheres, [self.probe], [self.driven] if groups is None else groups,
-                                field_stride=stride, energy=energy, sphere_damage=sphere_damage)
+                                field_stride=stride, energy=energy, sphere_damage=sphere_damage,
+                                work=energy and self.model.rotations)
 
 
 def group_members(specimen: sp.Specimen, group: GroupConfig) -> np.ndarray:

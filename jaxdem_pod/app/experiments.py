@@ -131,11 +131,7 @@ class Context:
     def write(self, case: str, result: io.CaseResult) -> None:
         """Store a finished case (and, with --vtk, its fields as a ParaView series in DIR/vtk/); warn
         on stderr when its energy balance is violated (`dem.energy`)."""
-        bad = int(result.attrs.get("energy_balance_violation_step", -1))
-        if bad >= 0:
-            print(f"warning: {case}: the stored energy (kinetic + bond) exceeds the work of the loads from step "
-                  f"{bad} on: energy created by the contact law, results after it are not physical "
-                  f"(docs/rotations.md section 7)", file=sys.stderr, flush=True)
+        self.warn_energy(case, result)
         self.writer.write_case(case, result)
         io.delete_checkpoint(self.writer, case)
         if self.vtk:
@@ -146,6 +142,15 @@ class Context:
             vtk.write_vtk_series(self.out_dir / "vtk" / f"{self.config.name}_{stem}", stem, self._specimen.positions,
                                  self._specimen.radii, result.fields, result.field_steps * self.config.time.dt,
                                  point_data=vtk.case_point_data(result.extra, self._specimen.radii))
+
+    @staticmethod
+    def warn_energy(case: str, result: io.CaseResult) -> None:
+        """One line on stderr when the case's stored energy exceeds the work of its loads."""
+        bad = int(result.attrs.get("energy_balance_violation_step", -1))
+        if bad >= 0:
+            print(f"warning: {case}: the stored energy (kinetic + bond) exceeds the work of the loads from step "
+                  f"{bad} on: energy created by the contact law, results after it are not physical "
+                  f"(docs/rotations.md sections 7, 9.6)", file=sys.stderr, flush=True)
 
     def read(self, case: str) -> io.CaseResult:
         return self.writer.read_case(case)
@@ -207,7 +212,9 @@ class Context:
             bar.close()
             rec = dy.Recording.concatenate(parts[:1] + [err.recording]) if ckpt is not None else err.recording
             if rec.steps.shape[0]:
-                self.writer.write_case(case, case_result(rec, {}, attrs={"incomplete": True, "error": str(err)}))
+                result = case_result(rec, {}, attrs={"incomplete": True, "error": str(err)})
+                self.warn_energy(case, result)
+                self.writer.write_case(case, result)
             raise
         bar.close()
         return state, dy.Recording.concatenate(parts), timings

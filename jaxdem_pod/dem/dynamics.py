@@ -261,8 +261,9 @@ def leapfrog_step(model: Model, cmap, recorder: Recorder, k: int, state: State):
         const = contact_constants(model)
         rec["bond_energy"] = (jnp.sum(cpm.elastic_energy(const, model.bonds, bonds, out_b))
                               + jnp.sum(cpm.elastic_energy(const, model.contacts, contacts, out_c)))
-        rec.update(load_work=energy.load_work(model, out_b, out_c, vp_on, energy.ahead_velocity(model, state.n * model.dt, dt),
-                                              dt), prescribed_kinetic_energy=ke_prescribed)
+        if recorder.work:
+            rec.update(load_work=energy.load_work(model, out_b, out_c, vp_on, energy.ahead_velocity(model, state.n * model.dt,
+                                                  dt), dt), prescribed_kinetic_energy=ke_prescribed)
     return State(q=q, qdot=qdot, bonds=bonds, contacts=contacts, n=state.n + k), rec
 
 

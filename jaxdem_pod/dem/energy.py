@@ -23,6 +23,7 @@ energies and the leapfrog's exact invariant, |dW(n)| the start of a drive.
 """
 from __future__ import annotations
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -51,17 +52,26 @@ def load_work(model, out_b: sl.SlotOutputs, out_c: sl.SlotOutputs, v_on, v_ahead
     step and one base step ahead (`ahead_velocity`; module docstring)."""
     n = model.n_spheres
     von, vah = (jnp.where(model.free, 0.0, v) for v in (v_on, v_ahead))
-    vn, vs = von[:3 * n].reshape(n, 3), vah[:3 * n].reshape(n, 3)
+    rows = jnp.concatenate([von[:3 * n].reshape(n, 3), vah[:3 * n].reshape(n, 3)], axis=1)
     parts = [(model.bonds, out_b)] + ([(model.contacts, out_c)] if model.contacts.live else [])
     power = 0.0
     for s, out in parts:
-        shear = jnp.where(out.active[:, None], s.area[:, None] * sl.stack3(out.sigma_t), 0.0)
-        normal = sl.stack3(out.force) - shear
-        power = power + jnp.sum(normal * (vn[s.i] - vn[s.j])) + jnp.sum(shear * (vs[s.i] - vs[s.j]))
-        if model.rotations:
-            spin = vah[3 * n:].reshape(n, 3) / jnp.asarray(model.radii)[:, None]  # omega (rad/s)
-            power = power + jnp.sum(sl.stack3(out.torque[0]) * spin[s.i] + sl.stack3(out.torque[1]) * spin[s.j])
+        # The barrier keeps XLA from recomputing the law inside the gathers' fusions (dem.assembly).
+        force, sigma_t = jax.lax.optimization_barrier((sl.stack3(out.force), sl.stack3(out.sigma_t)))
+        a, b = rows[s.i], rows[s.j]
+        shear = jnp.where(out.active[:, None], s.area[:, None] * sigma_t, 0.0)
+        power = power + jnp.sum((force - shear) * (a[:, :3] - b[:, :3]) + shear * (a[:, 3:] - b[:, 3:]))
+    if model.rotations:
+        spin = vah[3 * n:].reshape(n, 3) / jnp.asarray(model.radii)[:, None]  # omega (rad/s)
+        # Only a run that prescribes spins pays for the torques' gathers (loads.with_rotations holds them).
+        power = power + jax.lax.cond(jnp.any(spin != 0), lambda: _torque_power(parts, spin), lambda: 0.0)
     return -dt * power
+
+
+def _torque_power(parts, spin):
+    """sum T_i . omega_i + T_j . omega_j (W) over the slot sets `parts` at the spins [N, 3] (rad/s)."""
+    return sum(jnp.sum(sl.stack3(out.torque[0]) * spin[s.i] + sl.stack3(out.torque[1]) * spin[s.j])
+               for s, out in parts)
 
 
 def balance(steps, load_work, kinetic_energy, prescribed_kinetic_energy, bond_energy,

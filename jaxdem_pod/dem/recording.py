@@ -18,7 +18,9 @@ class Recorder:
     0/1 weights of sphere groups whose received bond force is recorded (reactions, N);
     field_stride: displacement fields are kept every field_stride steps; sphere_damage: also keep,
     at the same frames, each sphere's mean bond damage omega (for ParaView); slot_forces: also keep
-    every step's force of every slot (bonds, then contacts; training data of hyper-reduction)."""
+    every step's force of every slot (bonds, then contacts; training data of hyper-reduction); work:
+    with energy, also the work of the prescribed motion and the prescribed DOFs' kinetic energy
+    (`dem.energy`, the energy balance; off by default: it gathers the loads at every slot)."""
 
     probe_dofs: jax.Array
     groups: jax.Array
@@ -26,10 +28,11 @@ class Recorder:
     energy: bool = static_field(default=True)
     sphere_damage: bool = static_field(default=False)
     slot_forces: bool = static_field(default=False)
+    work: bool = static_field(default=False)
 
 
 def make_recorder(n_spheres: int, probes=(), groups=(), field_stride: int = 10, energy: bool = True,
-                  sphere_damage: bool = False, slot_forces: bool = False) -> Recorder:
+                  sphere_damage: bool = False, slot_forces: bool = False, work: bool = False) -> Recorder:
     probes = np.asarray(probes, np.int64).reshape(-1)
     if probes.size and (probes.min() < 0 or probes.max() >= n_spheres):
         raise ValueError(f"probe: sphere index out of range 0..{n_spheres - 1} (got {probes.tolist()})")
@@ -45,7 +48,7 @@ def make_recorder(n_spheres: int, probes=(), groups=(), field_stride: int = 10, 
         raise ValueError(f"field_stride: must be >= 1 (got {field_stride})")
     return Recorder(probe_dofs=jnp.asarray(3 * probes[:, None] + np.arange(3)[None, :], jnp.int32),
                     groups=jnp.asarray(w), field_stride=int(field_stride), energy=energy,
-                    sphere_damage=sphere_damage, slot_forces=slot_forces)
+                    sphere_damage=sphere_damage, slot_forces=slot_forces, work=work)
 
 
 @dataclasses.dataclass
@@ -68,7 +71,7 @@ class Recording:
     # With rotations (fields are then [F, 6N]: u, then r theta, m):
     probe_angular_velocity: np.ndarray | None = None  # [n, P, 3] rad/s
     rotational_kinetic_energy: np.ndarray | None = None  # [n] J, included in kinetic_energy
-    # With energy (dem.energy): the work of the prescribed motion in each step, the prescribed DOFs' share of kinetic_energy
+    # With energy and work (dem.energy): the work of the prescribed motion in each step, the prescribed DOFs' share of kinetic_energy
     load_work: np.ndarray | None = None  # [n] J
     prescribed_kinetic_energy: np.ndarray | None = None  # [n] J
 

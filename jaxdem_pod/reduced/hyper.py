@@ -251,7 +251,8 @@ class SubModel:
         groups = np.zeros((np.asarray(recorder.groups).shape[0], self.model.n_spheres))
         groups[:, : self.spheres.size] = np.asarray(recorder.groups)[:, self.spheres]
         return dy.Recorder(probe_dofs=jnp.asarray(3 * probes[:, None] + np.arange(3)[None, :], jnp.int32),
-                           groups=jnp.asarray(groups), field_stride=recorder.field_stride, energy=recorder.energy)
+                           groups=jnp.asarray(groups), field_stride=recorder.field_stride, energy=recorder.energy,
+                           work=recorder.work)
 
     def coordinates(self, fields) -> np.ndarray:
         """q [F, m] from the sub-model's recorded fields [F, 3n] (m)."""
