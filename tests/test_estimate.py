@@ -3,7 +3,8 @@ response it integrates, and the estimate on the conftest block.
 
 Beam-like vibration in small (as tests/test_reduced_accuracy.py): face y = -0.05 fixed, face
 y = +0.05 driven along z with 2e-5 sin(2 pi 2500 t); POD basis from the first 1000 steps of the
-damped (0.3) run; undamped reduced runs of 2000 steps, fields every 10 steps.
+damped (0.3) run; undamped reduced runs of 2000 steps, fields every 10 steps, recorded with the
+full-order force at the field frames (the estimate's residual).
 """
 import numpy as np
 import pytest
@@ -27,10 +28,13 @@ def case(block, material):
     basis = pod.pod_basis(snaps.fields, np.asarray(undamped.free), n_modes=10)
 
     def reduced(phi, k, n_steps=STEPS):
+        """(map, recording, the final (bond, contact) histories) of an undamped reduced run in phi."""
         rmap = rom.reduced_map(undamped, phi)
-        rec = dy.make_recorder(block.n_spheres, [probe], [driven], field_stride=STRIDE // k, energy=False)
-        _, red, _ = dy.simulate(undamped, rmap, dy.initial_state(undamped, rmap), n_steps // k, rec, k=k, chunk=500)
-        return rmap, red
+        rec = dy.make_recorder(block.n_spheres, [probe], [driven], field_stride=STRIDE // k, energy=False,
+                               frame_forces=True)
+        final, red, _ = dy.simulate(undamped, rmap, dy.initial_state(undamped, rmap), n_steps // k, rec, k=k,
+                                    chunk=500)
+        return rmap, red, (final.bonds, final.contacts)
 
     return dict(model=undamped, cmap=cmap, probe=probe, driven=driven, basis=basis, reduced=reduced,
                 jacobi=est.block_jacobi(undamped))
@@ -68,22 +72,48 @@ def test_full_rank_basis_has_no_error(case):
     model = case["model"]
     free = np.asarray(model.free)
     phi = np.eye(free.size)[:, free]
-    rmap, red = case["reduced"](phi, 1, n_steps=300)
-    per_frame, percent = est.error_estimate(model, rmap, red, jacobi_inv=case["jacobi"])
+    rmap, red, histories = case["reduced"](phi, 1, n_steps=300)
+    per_frame, percent = est.error_estimate(model, rmap, red, histories, jacobi_inv=case["jacobi"])
     assert per_frame.shape == (red.fields.shape[0],)
     assert percent < 1e-6 and np.all(per_frame < 1e-6)
 
 
+def test_frame_forces_are_the_force_the_step_integrates(case):
+    """The recorded frame force f_j is the force the step from frame j integrated: undamped, the
+    probe's recorded acceleration at that step is f_j / m (full order) and Phi M_q^-1 Phi^T f_j
+    (reduced, 5 modes at k = 2); prescribed DOFs carry none. The residual r_j = (I - P) f_j has
+    no part the basis carries: Phi^T r_j = 0."""
+    model, probe = case["model"], case["probe"]
+    dofs = 3 * probe + np.arange(3)
+    free, mass = np.asarray(model.free), np.asarray(model.dof_masses())
+    rec = dy.make_recorder(model.n_spheres, [probe], [case["driven"]], field_stride=STRIDE, energy=False,
+                           frame_forces=True)
+    _, full, _ = dy.simulate(model, case["cmap"], dy.initial_state(model, case["cmap"]), 100, rec, chunk=50)
+    at_frames = np.searchsorted(full.steps, full.field_steps)
+    scale = np.abs(full.probe_acceleration).max()
+    np.testing.assert_allclose(full.frame_forces[:, dofs] / mass[dofs], full.probe_acceleration[at_frames, 0],
+                               rtol=0, atol=1e-12 * scale)
+    assert np.all(full.frame_forces[:, ~free] == 0) and np.abs(full.frame_forces).max() > 0
+    rmap, red, _ = case["reduced"](case["basis"].truncate(5).modes, 2, n_steps=100)
+    phi = np.asarray(rmap.basis)
+    accel = red.frame_forces @ phi @ np.asarray(rmap.mass_inv).T @ phi[dofs].T
+    at_frames = np.searchsorted(red.steps, red.field_steps)
+    np.testing.assert_allclose(accel, red.probe_acceleration[at_frames, 0], rtol=0,
+                               atol=1e-10 * np.abs(red.probe_acceleration).max())
+    r = est.frame_residuals(model, rmap, red.frame_forces)
+    assert np.abs(r @ phi).max() < 1e-10 * np.abs(red.frame_forces @ phi).max()
+
+
 @pytest.mark.slow
 @pytest.mark.xfail(strict=True, reason="the error-transport estimate misses the truncation's growth on this damaging "
-                   "block: 3 modes read 5.0 % against a true 14.2 %, 10 modes 7.2 % against 8.6 % (k = 1; "
+                   "block: 3 modes read 5.2 % against a true 14.2 %, 10 modes 7.4 % against 8.6 % (k = 1; "
                    "n_enrich 10-80 changes it little), docs/rom-accuracy.md")
 def test_estimate_grows_when_modes_are_removed(case):
     model, basis = case["model"], case["basis"]
     values = {}
     for m in (3, 10):
-        rmap, red = case["reduced"](basis.truncate(m).modes, 1)
-        values[m] = est.error_estimate(model, rmap, red, jacobi_inv=case["jacobi"])[1]
+        rmap, red, histories = case["reduced"](basis.truncate(m).modes, 1)
+        values[m] = est.error_estimate(model, rmap, red, histories, jacobi_inv=case["jacobi"])[1]
     assert values[3] > 1.5 * values[10] > 0
 
 
@@ -97,21 +127,7 @@ def test_estimate_within_factor_three_of_the_truth(case):
     rmap = rom.reduced_map(model, case["basis"])
     k = rom.stable_step_multiple(model, rmap, divides=STRIDE)[0]
     assert k == 2
-    _, red = case["reduced"](case["basis"].modes, k)
+    _, red, histories = case["reduced"](case["basis"].modes, k)
     truth = metrics.rmse_percent(*metrics.shared_frames(full, red))
-    per_frame, percent = est.error_estimate(model, rmap, red, jacobi_inv=case["jacobi"])
+    per_frame, percent = est.error_estimate(model, rmap, red, histories, jacobi_inv=case["jacobi"])
     assert 1 / 3 <= percent / truth <= 3, f"estimate {percent:.3g} %, true RMSE {truth:.3g} %"
-
-
-@pytest.mark.slow
-@pytest.mark.xfail(strict=True, reason="the transport needs the residual's time course: every 4th frame of this k = 2 "
-                   "run (40 base steps, a third of the block's first bending period) reads 1.35 % instead of 15.5 %; "
-                   "docs/rom-accuracy.md")
-def test_thinned_frames_change_the_estimate_little(case):
-    """Thinning the evaluated frames (cost budget) changes the estimate little."""
-    model = case["model"]
-    rmap = rom.reduced_map(model, case["basis"])
-    _, red = case["reduced"](case["basis"].modes, 2)
-    _, percent = est.error_estimate(model, rmap, red, jacobi_inv=case["jacobi"])
-    _, thinned = est.error_estimate(model, rmap, red, jacobi_inv=case["jacobi"], frame_stride=4)
-    assert abs(thinned / percent - 1) < 0.3

@@ -66,7 +66,7 @@ def run(ctx: Context) -> str:
         if m <= basis.n_modes:
             name = f"rom_m{m}"
             res = ctx.case(name, lambda: run_reduced(ctx, name, setup, basis.truncate(m), full, snaps.offline_time_s,
-                                                      jacobi()))
+                                                      jacobi))
             if res is not None:
                 results[name] = res
     hr = cfg.hyper_reduction
@@ -75,7 +75,7 @@ def run(ctx: Context) -> str:
         res = ctx.case(name, lambda: hyper_case.run_hyper_reduced(
             ctx, name, setup.model, setup.probe, lambda s: setup.recorder(field_stride=s), basis.truncate(hr.modes),
             full, results.get(f"rom_m{hr.modes}"), n_steps=cfg.time.steps, field_stride=cfg.output.field_stride,
-            training_steps=min(cfg.snapshots.steps, cfg.time.steps), offline_s=snaps.offline_time_s, jacobi=jacobi()))
+            training_steps=min(cfg.snapshots.steps, cfg.time.steps), offline_s=snaps.offline_time_s))
         if res is not None:
             results[name] = res
     return _report(ctx, setup, basis, full, results)
@@ -118,11 +118,11 @@ def undamped_case(ctx: Context, setup):
     return case_result(rec, timings, attrs={"damping": ctx.config.damping.run, "kind": "full"})
 
 
-def run_reduced(ctx: Context, name: str, setup, basis: pod.Basis, full, offline_s: float = 0.0, jacobi=None
+def run_reduced(ctx: Context, name: str, setup, basis: pod.Basis, full, offline_s: float, jacobi
                 ) -> "io.CaseResult":  # noqa: F821
     """Undamped reduced run; dt = k dt_full with k from the reduced stable step (Phi^T K Phi).
     offline_s: the snapshot run and SVD it needed (s); offline_time_s adds the stable step.
-    jacobi: the model's `estimate.block_jacobi` for the error estimate."""
+    jacobi: () -> the model's `estimate.block_jacobi` for the error estimate (memoised)."""
     cfg = ctx.config
     model = setup.model
     t0 = time.perf_counter()
@@ -130,11 +130,12 @@ def run_reduced(ctx: Context, name: str, setup, basis: pod.Basis, full, offline_
     step = reduced_step(cfg, model, rmap, divides=cfg.output.field_stride)
     k = step.k
     t_step = time.perf_counter() - t0
-    rec = setup.recorder(field_stride=cfg.output.field_stride // k)
-    _, recording, timings = ctx.simulate(name, model, rmap, dy.initial_state(model, rmap), cfg.time.steps // k, rec, k=k)
+    rec = setup.recorder(field_stride=cfg.output.field_stride // k, frame_forces=True)
+    final, recording, timings = ctx.simulate(name, model, rmap, dy.initial_state(model, rmap), cfg.time.steps // k,
+                                             rec, k=k)
     attrs = {"kind": "reduced", "n_modes": basis.n_modes, "k": k, "omega_max_rad_s": step.omega_max,
              "dt_critical_s": step.dt_critical, "offline_time_s": offline_s + t_step}
-    per_frame, est = estimated_error(model, rmap, recording, k, jacobi=jacobi)
+    per_frame, est = estimated_error(model, rmap, recording, final, jacobi)
     attrs.update(est)
     if full is not None:
         # With the floors of any basis of this size and of this basis on this truth: they

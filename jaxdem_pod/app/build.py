@@ -26,12 +26,14 @@ class Setup:
     driven: np.ndarray
 
     def recorder(self, field_stride: int | None = None, groups=None, *, energy: bool = True,
-                 sphere_damage: bool = True) -> dy.Recorder:
+                 sphere_damage: bool = True, frame_forces: bool = False) -> dy.Recorder:
         """The experiment's recorder: its probe, the driven group's force (or ``groups``) and the
-        fields every ``field_stride`` steps (default output.field_stride)."""
+        fields every ``field_stride`` steps (default output.field_stride); frame_forces: also the
+        full-order force at the field frames (the error estimate of plain reduced runs)."""
         stride = self.config.output.field_stride if field_stride is None else field_stride
         return dy.make_recorder(self.specimen.n_spheres, [self.probe], [self.driven] if groups is None else groups,
-                                field_stride=stride, energy=energy, sphere_damage=sphere_damage)
+                                field_stride=stride, energy=energy, sphere_damage=sphere_damage,
+                                frame_forces=frame_forces)
 
 
 def group_members(specimen: sp.Specimen, group: GroupConfig) -> np.ndarray:

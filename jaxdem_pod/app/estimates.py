@@ -1,8 +1,10 @@
 """The a-posteriori error estimate of a reduced case (issue 16; `reduced.estimate`): computed from
-the case's own recording, no full-order run, within a budget of the run's force evaluations."""
+the case's own recording (its full-order force at the field frames, `Recorder.frame_forces`), no
+full-order run."""
 from __future__ import annotations
 
 import time
+from typing import Callable
 
 import numpy as np
 
@@ -10,22 +12,20 @@ from ..dem import dynamics as dy
 from ..reduced import estimate
 
 
-def estimated_error(model: dy.Model, rmap, recording: dy.Recording, k: int, *, jacobi=None,
-                    force_cost_ratio: float = 1.0) -> tuple[np.ndarray, dict]:
-    """(error_estimate [frames] %, attrs) of a reduced run of `model` in `rmap` (its basis; for a
-    hyper-reduced run the plain reduced map of the same basis) with step multiple k.
+def estimated_error(model: dy.Model, rmap, recording: dy.Recording, final: dy.State, jacobi: Callable
+                    ) -> tuple[np.ndarray, dict]:
+    """(error_estimate [frames] %, attrs) of a plain reduced run of `model` in `rmap`, recorded with
+    frame_forces, whose final state is `final` (its bond histories give the stiffness).
 
-    attrs: error_estimate_percent (the run's estimated Eq. 24 RMSE, %), error_estimate_time_s (s)
-    and error_estimate_frame_stride (every how many field frames the residual was evaluated: the
-    estimate costs one full-order force per evaluated frame and m + n_enrich linearised forces,
-    `estimate.frame_stride_for_budget`, each step of the run costing 1 / force_cost_ratio full
-    forces). jacobi: `estimate.block_jacobi(model)` to share."""
+    attrs: error_estimate_percent (the run's estimated Eq. 24 RMSE, %) and error_estimate_time_s
+    (s: m + n_enrich linearised forces and the transport; the frames' forces came with the run).
+    jacobi: () -> `estimate.block_jacobi(model)`, memoised by the caller over the cases of one
+    model and made inside the timing, so that the first case's time includes it (and the one
+    compilation of the linearised force that every estimate of the model shares)."""
     t0 = time.perf_counter()
-    stride = estimate.frame_stride_for_budget(recording.fields.shape[0], int(recording.steps.shape[0]),
-                                              force_cost_ratio=force_cost_ratio, n_modes=int(rmap.basis.shape[1]))
-    per_frame, percent = estimate.error_estimate(model, rmap, recording, k=k, frame_stride=stride, jacobi_inv=jacobi)
-    return per_frame, {"error_estimate_percent": percent, "error_estimate_frame_stride": stride,
-                       "error_estimate_time_s": time.perf_counter() - t0}
+    per_frame, percent = estimate.error_estimate(model, rmap, recording, (final.bonds, final.contacts),
+                                                 jacobi_inv=jacobi())
+    return per_frame, {"error_estimate_percent": percent, "error_estimate_time_s": time.perf_counter() - t0}
 
 
 def hyper_estimated_error(plain, recording: dy.Recording) -> tuple[np.ndarray, dict]:
@@ -48,5 +48,4 @@ def hyper_estimated_error(plain, recording: dy.Recording) -> tuple[np.ndarray, d
     deviation = np.where(keep, 100.0 * deviation / np.where(keep, unorm, 1.0), 0.0)
     per_frame = np.where(keep, np.hypot(plain_est, deviation), 0.0)
     percent = float(np.sqrt(np.mean(per_frame[keep] ** 2))) if keep.any() else 0.0
-    return per_frame, {"error_estimate_percent": percent, "error_estimate_frame_stride": 0,
-                       "error_estimate_time_s": time.perf_counter() - t0}
+    return per_frame, {"error_estimate_percent": percent, "error_estimate_time_s": time.perf_counter() - t0}

@@ -203,7 +203,7 @@ class Context:
     def run_batch(self, label: str, models: Sequence[dy.Model], cmaps: Sequence, n_steps: int,
                   recorder: dy.Recorder, *, k: int = 1, candidates=None, devices=None):
         """`sweep.run_batch` of every member from its initial state, with a progress bar and the
-        kinetic-energy guard; returns the recordings and the batch's timings."""
+        kinetic-energy guard; returns the final states, the recordings and the batch's timings."""
         bar = self.progress_bar(n_steps, f"{label} (batch of {len(models)})")
         last = [0]
 
@@ -213,13 +213,13 @@ class Context:
 
         states = [dy.initial_state(m, c) for m, c in zip(models, cmaps)]
         try:
-            _, recs, timings = sweep.run_batch(models, cmaps, states, n_steps, recorder, k=k,
+            finals, recs, timings = sweep.run_batch(models, cmaps, states, n_steps, recorder, k=k,
                                                chunk=self.config.time.chunk,
                                                ke_limits=[self.ke_limit(m) for m in models], on_chunk=on_chunk,
                                                candidates=candidates, devices=devices)
         finally:
             bar.close()
-        return recs, timings
+        return finals, recs, timings
 
     def ke_limit(self, model: dy.Model) -> float | None:
         """The blow-up guard of this experiment's runs: `dy.kinetic_energy_limit` with run.ke_growth_limit."""

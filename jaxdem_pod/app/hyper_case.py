@@ -12,14 +12,14 @@ import numpy as np
 from ..dem import dynamics as dy
 from ..reduced import hyper, pod, rom
 from . import metrics
-from .estimates import estimated_error, hyper_estimated_error
+from .estimates import hyper_estimated_error
 from .build import reduced_step
 from .experiments import Context, case_result
 
 
 def run_hyper_reduced(ctx: Context, name: str, model: dy.Model, probe: int, recorder: Callable[[int], dy.Recorder],
                       basis: pod.Basis, full=None, plain=None, *, n_steps: int, field_stride: int,
-                      training_steps: int, k: int | None = None, offline_s: float = 0.0, jacobi=None
+                      training_steps: int, k: int | None = None, offline_s: float = 0.0
                       ) -> "io.CaseResult":  # noqa: F821
     """Undamped hyper-reduced run of `model` in `basis`: the plain reduced model with the force
     replaced by a weighted sum over sampled bonds (reduced.hyper), integrated by the same scan.
@@ -32,7 +32,8 @@ def run_hyper_reduced(ctx: Context, name: str, model: dy.Model, probe: int, reco
     given. k: base steps per reduced step; default the largest stable multiple (as the plain
     reduced runs choose it). offline_s: what the case needed before this call (its share of
     snapshot runs and SVD), s; the stored offline_time_s adds the stable step, the training
-    replay and the fit. jacobi: the model's `estimate.block_jacobi` for the error estimate.
+    replay and the fit. The error estimate builds on `plain`'s (`hyper_estimated_error`); without
+    a plain case the case has none (the sub-model never assembles the full-order force).
     """
     cfg = ctx.config
     t_step = time.perf_counter()
@@ -65,14 +66,10 @@ def run_hyper_reduced(ctx: Context, name: str, model: dy.Model, probe: int, reco
         attrs["rmse_vs_rom_percent"] = metrics.rmse_on_shared_steps(plain, rec)[0]
     if plain is not None:
         attrs["rom_step_cost_s"] = plain.wall_time_s / (n_steps // plain.attrs["k"])
-    # The plain run's estimate and this run's deviation from it (`hyper_estimated_error`); without a
-    # plain run, the residual at the frames the budget allows (each full-order force costs
-    # rom_step / hrom_step hyper-reduced steps).
+    per_frame = None
     if plain is not None and plain.error_estimate is not None:
         per_frame, est = hyper_estimated_error(plain, rec)
-    else:
-        per_frame, est = estimated_error(model, rmap, rec, k, jacobi=jacobi)
-    attrs.update(est)
+        attrs.update(est)
     extra = {"sampled_slots": sampling.slots, "weights": sampling.weights}
     units = {"extra/sampled_slots": "1", "extra/weights": "1"}
     if rec.bond_energy is not None:  # recorders with energy: the bounded-energy check of the undamped run

@@ -82,23 +82,25 @@ class _Plate:
         does not depend on the density, so one serves every member and case."""
         return estimate.block_jacobi(self.model)
 
-    def recorder(self, stride: int, damage: bool = False) -> dy.Recorder:
+    def recorder(self, stride: int, damage: bool = False, frame_forces: bool = False) -> dy.Recorder:
         """Probe, driven-face force and fields every `stride` steps; with `damage` also the
-        per-sphere damage at the field frames (the full-order cases' extra/damage_fields)."""
-        return self.setup.recorder(field_stride=stride, energy=False, sphere_damage=damage)
+        per-sphere damage at the field frames (the full-order cases' extra/damage_fields), with
+        `frame_forces` the full-order force there (the reduced cases' error estimate)."""
+        return self.setup.recorder(field_stride=stride, energy=False, sphere_damage=damage, frame_forces=frame_forces)
 
     def _time(self, key: str, seconds: float) -> None:
         self.timings[key] = self.timings.get(key, 0.0) + seconds
 
-    def batch(self, label: str, models, cmaps, k: int = 1, damage: bool = False):
-        """One vmapped batch over `models`; returns recordings and timings."""
-        return self.ctx.run_batch(label, models, cmaps, self.steps // k, self.recorder(self.stride // k, damage),
-                                  k=k, candidates=self.setup.contacts.candidates, devices=self.devices)
+    def batch(self, label: str, models, cmaps, k: int = 1, damage: bool = False, frame_forces: bool = False):
+        """One vmapped batch over `models`; returns final states, recordings and timings."""
+        return self.ctx.run_batch(label, models, cmaps, self.steps // k,
+                                  self.recorder(self.stride // k, damage, frame_forces), k=k,
+                                  candidates=self.setup.contacts.candidates, devices=self.devices)
 
     def full_batch(self, label: str, densities, damping: float):
         models = sweep.material_batch(md.model_with_damping(self.model, damping), density=densities)
         t0 = _time.perf_counter()
-        recs, timings = self.batch(label, models, [dy.full_map(m) for m in models], damage=True)
+        _, recs, timings = self.batch(label, models, [dy.full_map(m) for m in models], damage=True)
         self._time(label, _time.perf_counter() - t0)
         return recs, timings
 
@@ -131,11 +133,11 @@ class _Plate:
         t_step = _time.perf_counter() - t0
         self._time(f"{prefix} (stable step)", t_step)
         t0 = _time.perf_counter()
-        recs, timings = self.batch(prefix, models, rmaps, k=k)
+        finals, recs, timings = self.batch(prefix, models, rmaps, k=k, frame_forces=True)
         self._time(prefix, _time.perf_counter() - t0)
         out = []
-        for d, b, s, rec, truth, model, rmap in zip(densities, bases, steps, recs, truths, models, rmaps):
-            per_frame, est = estimated_error(model, rmap, rec, k, jacobi=self.jacobi)
+        for d, b, s, rec, truth, model, rmap, final in zip(densities, bases, steps, recs, truths, models, rmaps, finals):
+            per_frame, est = estimated_error(model, rmap, rec, final, lambda: self.jacobi)
             a = {"kind": "reduced", "density": float(d), "n_modes": b.n_modes, "k": k, "omega_max_rad_s": s.omega_max,
                  "dt_critical_s": s.dt_critical, "damping": 0.0,
                  "offline_time_s": (offline_s + t_step) / len(densities), **est}
@@ -209,7 +211,7 @@ def run(ctx: Context) -> str:
                     ctx, n, model, p.setup.probe, p.recorder, basis, truth.get(f"full/{rho_name(d)}"), rom_case,
                     n_steps=p.steps, field_stride=p.stride, training_steps=p.steps,
                     k=None if rom_case is None else rom_case.attrs["k"],
-                    offline_s=p.timings.get("svd (pooled)", 0.0) / len(pred_d), jacobi=p.jacobi)
+                    offline_s=p.timings.get("svd (pooled)", 0.0) / len(pred_d))
                 res.attrs["density"] = float(d)
                 p._time("hrom", _time.perf_counter() - t0)
                 return res

@@ -28,7 +28,7 @@ from . import cpm
 from . import slots as sl
 from .loads import PrescribedMotion
 from .driver import ChunkedRun, ChunkInfo, Recording, SimulationBlowUp, drive, signature
-from .recording import Recorder, make_recorder
+from .recording import Recorder, block_with_frame_force, frame_force, kinetic_energy_limit, make_recorder
 
 __all__ = ["Model", "State", "CoordinateMap", "FullMap", "full_map", "Recorder", "make_recorder", "internal_force",
            "prescribed_motion", "force_inputs", "step_force", "leapfrog_step", "run_chunk", "simulate", "initial_state",
@@ -225,8 +225,9 @@ def step_force(model: Model, cmap, state: State, k: int):
     return cmap.slot_project(model, *outs), bonds, contacts, outs, prescribed
 
 
-def leapfrog_step(model: Model, cmap, recorder: Recorder, k: int, state: State):
-    """Advance one step of size k * model.dt; returns the new state and this step's records."""
+def leapfrog_step(model: Model, cmap, recorder: Recorder, k: int, state: State, frame=False):
+    """Advance one step of size k * model.dt; returns the new state and this step's records
+    (frame: the step starts a field frame, whose full-order force `recorder.frame_forces` keeps)."""
     dt = k * model.dt
     free = model.free
     fq, bonds, contacts, (out_b, out_c), (up, _, vp_on, ap) = step_force(model, cmap, state, k)
@@ -257,6 +258,8 @@ def leapfrog_step(model: Model, cmap, recorder: Recorder, k: int, state: State):
         rec.update(_rotation_records(model, cmap, rows, on_step, vp_on))
     if recorder.slot_forces:
         rec["slot_forces"] = jnp.concatenate([sl.stack3(out_b.force), sl.stack3(out_c.force)])
+    if recorder.frame_forces:
+        rec["frame_force"] = frame_force(model, out_b, out_c, frame)
     if recorder.energy:
         const = contact_constants(model)
         rec["bond_energy"] = (jnp.sum(cpm.elastic_energy(const, model.bonds, bonds, out_b))
@@ -285,13 +288,18 @@ def run_chunk(model: Model, cmap, recorder: Recorder, k: int, n_blocks: int, blo
         frame = {"fields": jnp.where(model.free, cmap.displacement(s.q), model.loads.displacement(s.n * model.dt))}
         if recorder.sphere_damage:
             frame["sphere_damage"] = sphere_damage(model, s.bonds)
-        s, recs = jax.lax.scan(lambda c, _: step(c), s, None, length=block)
+        if recorder.frame_forces:
+            s, recs, frame["frame_forces"] = block_with_frame_force(step, s, block, model.free.shape[0])
+        else:
+            s, recs = jax.lax.scan(lambda c, _: step(c), s, None, length=block)
         return s, (frame, recs)
 
     state, (frames, recs) = jax.lax.scan(one_block, state, None, length=n_blocks)
     recs = jax.tree.map(lambda a: a.reshape((n_blocks * block,) + a.shape[2:]), recs)
     if recorder.sphere_damage:
         recs["sphere_damage_frames"] = frames["sphere_damage"]
+    if recorder.frame_forces:
+        recs["frame_forces"] = frames["frame_forces"]
     return state, frames["fields"], recs
 
 
@@ -315,20 +323,6 @@ def initial_state(model: Model, cmap, q0=None, qdot0=None, n0: int = 0) -> State
     qdot0 = jnp.zeros(size) if qdot0 is None else jnp.asarray(qdot0)
     return State(q=q0, qdot=qdot0, bonds=sl.bond_history(model.bonds),
                  contacts=sl.empty_history(model.contacts), n=jnp.asarray(n0, jnp.int64))
-
-
-def kinetic_energy_limit(model: Model, growth: float) -> float | None:
-    """Kinetic energy no physical run of this model reaches (J): `growth` times that of the whole
-    specimen moving at the fastest prescribed speed; None without prescribed motion (host side)."""
-    loads = model.loads
-    speed = float(np.max(np.abs(np.asarray(loads.velocity)), initial=0.0))
-    amp = np.asarray(loads.sine_amplitude)
-    if amp.size:
-        speed = max(speed, float(np.max(np.abs(amp).max(axis=1) * 2 * np.pi * np.asarray(loads.sine_frequency))))
-    if speed == 0:
-        return None
-    mass = float(np.sum(np.asarray(model.material.density) * np.asarray(model.volumes)))
-    return growth * 0.5 * mass * speed ** 2
 
 
 def culprit(cmap, state: State, n_spheres: int | None = None) -> str:

@@ -9,6 +9,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ..pytree import pytree_dataclass, static_field
+from . import assembly as asm
 
 
 @pytree_dataclass
@@ -17,7 +18,9 @@ class Recorder:
     0/1 weights of sphere groups whose received bond force is recorded (reactions, N);
     field_stride: displacement fields are kept every field_stride steps; sphere_damage: also keep,
     at the same frames, each sphere's mean bond damage omega (for ParaView); slot_forces: also keep
-    every step's force of every slot (bonds, then contacts; training data of hyper-reduction)."""
+    every step's force of every slot (bonds, then contacts; training data of hyper-reduction);
+    frame_forces: also keep, at the field frames, the full-order internal force the step from
+    that frame evaluates (the residual of a reduced run's trajectory, `reduced.estimate`)."""
 
     probe_dofs: jax.Array
     groups: jax.Array
@@ -25,10 +28,11 @@ class Recorder:
     energy: bool = static_field(default=True)
     sphere_damage: bool = static_field(default=False)
     slot_forces: bool = static_field(default=False)
+    frame_forces: bool = static_field(default=False)
 
 
 def make_recorder(n_spheres: int, probes=(), groups=(), field_stride: int = 10, energy: bool = True,
-                  sphere_damage: bool = False, slot_forces: bool = False) -> Recorder:
+                  sphere_damage: bool = False, slot_forces: bool = False, frame_forces: bool = False) -> Recorder:
     probes = np.asarray(probes, np.int64).reshape(-1)
     if probes.size and (probes.min() < 0 or probes.max() >= n_spheres):
         raise ValueError(f"probe: sphere index out of range 0..{n_spheres - 1} (got {probes.tolist()})")
@@ -44,7 +48,27 @@ def make_recorder(n_spheres: int, probes=(), groups=(), field_stride: int = 10, 
         raise ValueError(f"field_stride: must be >= 1 (got {field_stride})")
     return Recorder(probe_dofs=jnp.asarray(3 * probes[:, None] + np.arange(3)[None, :], jnp.int32),
                     groups=jnp.asarray(w), field_stride=int(field_stride), energy=energy,
-                    sphere_damage=sphere_damage, slot_forces=slot_forces)
+                    sphere_damage=sphere_damage, slot_forces=slot_forces, frame_forces=frame_forces)
+
+
+def frame_force(model, out_b, out_c, keep) -> jax.Array:
+    """The full-order internal force [3N] (N, zero on prescribed DOFs) of a step's slot law
+    outputs where `keep` (a traced bool) is set, else zeros: the scatter-add over every slot, which
+    a reduced map's step otherwise skips (`reduced.rom.SlotBasis`), runs at the field frames only."""
+    return jax.lax.cond(keep, lambda: jnp.where(model.free, asm.scatter_forces(model, out_b, out_c), 0.0),
+                        lambda: jnp.zeros(model.free.shape))
+
+
+def block_with_frame_force(step, state, block: int, n_dofs: int):
+    """`block` steps of step(state, keep) -> (state, records) from `state`, keep set on the first
+    (the block's field frame): (state, per-step records, that step's records["frame_force"] [n_dofs])."""
+    def body(carry, i):
+        s, force = carry
+        s, rec = step(s, i == 0)
+        return (s, jnp.where(i == 0, rec.pop("frame_force"), force)), rec
+
+    (state, force), recs = jax.lax.scan(body, (state, jnp.zeros(n_dofs)), jnp.arange(block))
+    return state, recs, force
 
 
 @dataclasses.dataclass
@@ -63,12 +87,13 @@ class Recording:
     fields: np.ndarray  # [F, 3N] m
     field_steps: np.ndarray  # [F]
     sphere_damage: np.ndarray | None = None  # [F, N] mean bond damage per sphere at the field frames
+    frame_forces: np.ndarray | None = None  # [F, 3N] N: full-order internal force at the field frames (free DOFs)
     slot_forces: np.ndarray | None = None  # [n, S, 3] N: force on sphere i of every slot (bonds, then contacts)
     # With rotations (fields are then [F, 6N]: u, then r theta, m):
     probe_angular_velocity: np.ndarray | None = None  # [n, P, 3] rad/s
     rotational_kinetic_energy: np.ndarray | None = None  # [n] J, included in kinetic_energy
 
-    FRAME_FIELDS = ("fields", "field_steps", "sphere_damage")
+    FRAME_FIELDS = ("fields", "field_steps", "sphere_damage", "frame_forces")
 
     def _select(self, keep_steps, keep_frames) -> "Recording":
         def pick(name):
@@ -101,6 +126,7 @@ class Recording:
             kinetic_energy=recs["kinetic_energy"], group_force=recs["group_force"], damage=recs["damage"],
             bond_energy=recs.get("bond_energy"), fields=np.asarray(fields),
             field_steps=n_first + k * block * np.arange(n_blocks), sphere_damage=recs.get("sphere_damage_frames"),
+            frame_forces=recs.get("frame_forces"),
             slot_forces=recs.get("slot_forces"), probe_angular_velocity=recs.get("probe_angular_velocity"),
             rotational_kinetic_energy=recs.get("rotational_kinetic_energy"),
         )
@@ -119,6 +145,20 @@ class Recording:
             bad |= self.kinetic_energy > ke_limit
         hits = np.flatnonzero(bad)
         return None if hits.size == 0 else int(self.steps[hits[0]])
+
+
+def kinetic_energy_limit(model, growth: float) -> float | None:
+    """Kinetic energy no physical run of this model reaches (J): `growth` times that of the whole
+    specimen moving at the fastest prescribed speed; None without prescribed motion (host side)."""
+    loads = model.loads
+    speed = float(np.max(np.abs(np.asarray(loads.velocity)), initial=0.0))
+    amp = np.asarray(loads.sine_amplitude)
+    if amp.size:
+        speed = max(speed, float(np.max(np.abs(amp).max(axis=1) * 2 * np.pi * np.asarray(loads.sine_frequency))))
+    if speed == 0:
+        return None
+    mass = float(np.sum(np.asarray(model.material.density) * np.asarray(model.volumes)))
+    return growth * 0.5 * mass * speed ** 2
 
 
 class SimulationBlowUp(RuntimeError):
