@@ -55,7 +55,10 @@ def captured_energy(values) -> np.ndarray:
     return np.cumsum(v) / np.sum(v)
 
 
-def _thin_svd(x: np.ndarray, method: str, rank: int | None, seed: int):
+def thin_svd(x: np.ndarray, method: str, rank: int | None, seed: int):
+    """(U, s): left singular vectors and singular values of x [n, F] by `method` (svd,
+    snapshots, randomized: the leading `rank`, default 100, by a range finder with 10 extra
+    columns and three power iterations)."""
     n, f = x.shape
     if method == "svd":
         # LAPACK's gesdd through numpy: XLA's CPU SVD (jnp.linalg.svd) took ~10x longer here
@@ -102,7 +105,7 @@ def pod_basis(fields, free, *, n_modes: int | None = None, energy_tol: float | N
         method, rank = "randomized", max(n_modes, 100)
     elif method == "auto":
         method = "svd" if min(x.shape) <= 4000 else "snapshots"
-    u, s = _thin_svd(x, method, rank, seed)
+    u, s = thin_svd(x, method, rank, seed)
     values = s ** 2
     nonzero = int(np.sum(s > s[0] * 1e-13)) if s.size and s[0] > 0 else 0
     if nonzero == 0:
