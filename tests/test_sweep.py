@@ -4,6 +4,7 @@ The small specimen is the plate packing's sub-block |x| <= 0.03 m (a few hundred
 x = -0.03 fixed, face x = +0.03 driven along z (1e-5 m at 1.5 kHz, experiments.md Application 2's
 load), plate time step 6.524e-7 s.
 """
+import dataclasses
 import os
 import subprocess
 import sys
@@ -84,6 +85,25 @@ def test_vmapped_batch_equals_single_runs(plate_block):
         _, single, _ = dy.simulate(m, c, s, 50, rec, k=2, chunk=20)
         assert_recordings_close(r, single)
         assert r.steps[1] == 2
+
+
+def test_batch_of_reduced_maps_without_slot_tables(plate_block):
+    """Reduced maps too large for per-slot tables (bonds = contacts = None, as the plate's 23-mode
+    maps) with density-dependent masses batch like any other, and the frames' full-order forces
+    (`Recorder.frame_forces`) come out of the batch as out of single runs."""
+    _, model, _, rec = plate_block
+    free = np.asarray(model.free)
+    basis = np.eye(free.size)[:, np.flatnonzero(free)[:4]]
+    undamped = [md.model_with_damping(m, 0.0) for m in sweep.material_batch(model, density=DENSITIES)]
+    rmaps = [dataclasses.replace(rom.reduced_map(m, basis), bonds=None, contacts=None) for m in undamped]
+    rec = dataclasses.replace(rec, field_stride=5, frame_forces=True)
+    rstates = [dy.initial_state(m, c) for m, c in zip(undamped, rmaps)]
+    _, rrecs, _ = sweep.run_batch(undamped, rmaps, rstates, 20, rec, chunk=20)
+    _, single, _ = dy.simulate(undamped[-1], rmaps[-1], rstates[-1], 20, rec, chunk=20)
+    assert_recordings_close(rrecs[-1], single)
+    assert np.abs(single.frame_forces).max() > 0
+    np.testing.assert_allclose(rrecs[-1].frame_forces, single.frame_forces, rtol=0,
+                               atol=1e-9 * np.abs(single.frame_forces).max())
 
 
 def test_blow_up_and_late_contact_guards(plate_block):

@@ -136,9 +136,11 @@ def _batched_fn(treedefs, axes_key, k: int, n_blocks: int, block: int):
     return jax.jit(jax.vmap(member, in_axes=(m_axes, c_axes, None, s_axes)))
 
 
-def _axes_key(axes) -> tuple:
-    """The in_axes leaves (None or 0) as a hashable tuple, in the tree's leaf order."""
-    return tuple(jax.tree.leaves(axes, is_leaf=lambda x: x is None))
+def _axes_key(tree, axes) -> tuple:
+    """The in_axes leaves (None or 0) as a hashable tuple, one per leaf of `tree` in its leaf
+    order (flattened up to the tree's structure: a None field of the tree, such as a reduced map
+    without slot tables, is no leaf, while a None axis is)."""
+    return tuple(jax.tree.structure(tree).flatten_up_to(axes))
 
 
 class _Batch(driver.ChunkedRun):
@@ -154,12 +156,12 @@ class _Batch(driver.ChunkedRun):
         self.model, self.cmap = _shard(self.model, m_axes, mesh), _shard(self.cmap, c_axes, mesh)
         self.mesh, self.candidates = mesh, candidates
         self.defs = tuple(jax.tree.structure(t) for t in (self.model, self.cmap))
-        self.axes = (_axes_key(m_axes), _axes_key(c_axes))
+        self.axes = (_axes_key(self.model, m_axes), _axes_key(self.cmap, c_axes))
         self.u = None
 
     def program(self, n_blocks, block, state):
         s_axes = jax.tree.map(lambda _: 0, state)
-        fn = _batched_fn(self.defs + (jax.tree.structure(state),), self.axes + (_axes_key(s_axes),), self.k,
+        fn = _batched_fn(self.defs + (jax.tree.structure(state),), self.axes + (_axes_key(state, s_axes),), self.k,
                          n_blocks, block)
         devices = () if self.mesh is None else tuple(str(d) for d in self.mesh.devices.flat)
         key = ("batch", self.k, n_blocks, block, self.axes, devices,
