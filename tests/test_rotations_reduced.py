@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 
 import jaxdem_pod  # noqa: F401  (float64)
-from jaxdem_pod.app import io, vtk
+from jaxdem_pod.app import io, metrics, vtk
 from jaxdem_pod.app.config import load_config
 from jaxdem_pod.app.experiments import Context, case_result
 from jaxdem_pod.dem import cpm, dynamics as dy, energy, loads as ld, model as md, specimen as sp
@@ -254,12 +254,40 @@ def test_vtk_writes_the_rotation_vector(tmp_path, rng):
 
 # -- the error estimate ---------------------------------------------------------------------------
 
-@pytest.mark.xfail(strict=True, raises=ValueError,
-                   reason="reduced/estimate.block_jacobi probes the 3N translations only; a rotating model has "
-                          "6N DOFs (with a 6N block Jacobi the rest runs: 22.2 % estimated vs 21.5 % true, "
-                          "docs/rotations.md 9.6)")
-def test_error_estimate_runs_with_rotations(cluster):
-    estimate.block_jacobi(cluster)
+def test_block_jacobi_with_rotations_inverts_the_diagonal_blocks(cluster):
+    """The estimate's preconditioner of a rotating model: [2N, 3, 3], the inverses of the 3x3
+    diagonal blocks of the dense tangent stiffness (24 unit columns), translations then r theta;
+    zero on the prescribed spheres 0 and 3 (translations and rotations held)."""
+    n = cluster.n_spheres
+    inv = np.asarray(estimate.block_jacobi(cluster))
+    assert inv.shape == (2 * n, 3, 3)
+    k = estimate._stiffness_columns(cluster, np.eye(6 * n), estimate.rest_histories(cluster))  # row c: K e_c
+    for b in range(2 * n):
+        sphere = b % n
+        if sphere in (0, 3):
+            np.testing.assert_array_equal(inv[b], 0.0)
+            continue
+        blk = k[3 * b: 3 * b + 3, 3 * b: 3 * b + 3]
+        blk = 0.5 * (blk + blk.T)
+        assert np.linalg.cond(blk) < 1e3  # three bonds of different normals: no stiffless axis
+        np.testing.assert_allclose(inv[b] @ blk, np.eye(3), atol=1e-10)
+
+
+@pytest.mark.slow
+def test_error_estimate_with_rotations_within_factor_three(block):
+    """The rotating block (3e-5 m, undamped), 10 POD modes, 1000 steps at k = 1: the estimate from
+    the reduced run alone within a factor 3 of the true Eq. 24 RMSE of the displacements."""
+    model, driven, probe = block
+    n = model.n_spheres
+    basis = _pod(model, 600, 10)
+    rec = dy.make_recorder(n, [probe], [driven], field_stride=10, energy=False, frame_forces=True)
+    fm = dy.full_map(model)
+    _, full, _ = dy.simulate(model, fm, dy.initial_state(model, fm), 1000, rec)
+    rmap = rom.reduced_map(model, basis)
+    final, red, _ = dy.simulate(model, rmap, dy.initial_state(model, rmap), 1000, rec)
+    truth = metrics.rmse_percent(full.fields[:, : 3 * n], red.fields[:, : 3 * n])
+    percent = estimate.error_estimate(model, rmap, red, (final.bonds, final.contacts))[1]
+    assert 1 / 3 <= percent / truth <= 3, f"estimate {percent:.3g} %, true RMSE {truth:.3g} %"
 
 
 # -- the energy balance ---------------------------------------------------------------------------

@@ -88,12 +88,14 @@ def _greedy_colouring(n: int, i: np.ndarray, j: np.ndarray) -> np.ndarray:
 
 
 def block_jacobi(model: dy.Model) -> jax.Array:
-    """Inverses [N, 3, 3] (m/N) of the 3x3 sphere blocks of the tangent stiffness K (N/m) of the free
-    DOFs at rest. Prescribed DOFs get a zero inverse (no error there).
+    """Inverses [B, 3, 3] (m/N) of the 3x3 blocks of the tangent stiffness K (N/m) of the free DOFs
+    at rest: B = N blocks of sphere translations, and with rotations N more of the spheres'
+    generalised rotations r theta (DOF 3N + k). Prescribed DOFs get a zero inverse (no error there).
 
     K is the tangent of `rom.stiffness_operator` (the increment applied as one step would be), probed
-    with 3 x (colours) Jacobian-vector products: a unit displacement of axis c of every sphere of one
-    colour, no two of which share a bond, gives column c of each of their diagonal blocks."""
+    with 3 x (colours) x (blocks per sphere) Jacobian-vector products: a unit displacement of axis c
+    of one kind of DOF of every sphere of one colour, no two of which share a bond, gives column c of
+    each of their diagonal blocks of that kind."""
     n = model.n_spheres
     ii = np.concatenate([np.asarray(model.bonds.i), np.asarray(model.contacts.i)]) if model.contacts.live \
         else np.asarray(model.bonds.i)
@@ -101,17 +103,23 @@ def block_jacobi(model: dy.Model) -> jax.Array:
         else np.asarray(model.bonds.j)
     colour = _greedy_colouring(n, ii, jj)
     n_col = int(colour.max()) + 1
-    probes = np.zeros((n_col * 3, n, 3))
+    kinds = 2 if model.rotations else 1
+    probes = np.zeros((n_col, kinds, 3, kinds, n, 3))
     for c in range(n_col):
-        for ax in range(3):
-            probes[3 * c + ax, colour == c, ax] = 1.0
-    blocks = _stiffness_columns(model, probes.reshape(n_col * 3, 3 * n), rest_histories(model))
-    # blocks[p] = K probe_p reshaped [N, 3]; sphere s of colour c: column ax of its block is row s of probe (c, ax).
-    kb = np.asarray(blocks).reshape(n_col, 3, n, 3)[colour, :, np.arange(n), :]  # [N, ax(col), 3(row)]
+        for kind in range(kinds):
+            for ax in range(3):
+                probes[c, kind, ax, kind, colour == c, ax] = 1.0
+    blocks = _stiffness_columns(model, probes.reshape(n_col * kinds * 3, kinds * 3 * n), rest_histories(model))
+    # blocks[p] = K probe_p; block (kind, s) of colour c: column ax is its rows of probe (c, kind, ax).
+    blocks = np.asarray(blocks).reshape(n_col, kinds, 3, kinds, n, 3)
+    kb = np.concatenate([blocks[colour, kind, :, kind, np.arange(n), :] for kind in range(kinds)])  # [B, col, row]
     kb = np.transpose(kb, (0, 2, 1))
-    free = np.asarray(model.free).reshape(n, 3)
+    free = np.asarray(model.free).reshape(-1, 3)
     kb = np.where(free[:, :, None] & free[:, None, :], kb, 0.0) + np.where(~free, 1.0, 0.0)[:, :, None] * np.eye(3)
-    inv = np.linalg.inv(0.5 * (kb + np.transpose(kb, (0, 2, 1))))
+    sym = 0.5 * (kb + np.transpose(kb, (0, 2, 1)))
+    # A rotation block can be singular (a sphere with one bond has no stiffness about its axis: CPM
+    # has no moment law), so rotating models take the pseudo-inverse.
+    inv = np.linalg.pinv(sym, hermitian=True) if model.rotations else np.linalg.inv(sym)
     return jnp.asarray(np.where(free[:, :, None] & free[:, None, :], inv, 0.0))
 
 
@@ -206,14 +214,16 @@ def modal_response(omega, forcing, times) -> np.ndarray:
 def transported_error(model: dy.Model, rmap, psi, residuals, times, histories) -> np.ndarray:
     """|e(t_j)| [F] (m) at times [F] (s) of the error-transport equation M e'' + K e = r(t) in
     W = [Phi, psi], K the stiffness of `_rest_stiffness` with the given (bond, contact) histories,
-    r the residuals [F, 3N] (N) at those times, linear in time in between."""
+    r the residuals [F, 3N] (N) at those times, linear in time in between. With rotations the
+    equation runs on all 6N DOFs and |e| is that of the displacements (the 3N rows Eq. 24 measures)."""
     w = np.concatenate([np.asarray(rmap.basis), np.asarray(psi)], axis=1)
     kw = _stiffness_columns(model, w.T, histories) @ w
     mw = w.T @ (np.asarray(model.dof_masses())[:, None] * w)
     w2, v = scipy.linalg.eigh(0.5 * (kw + kw.T), mw)  # v^T mw v = I
     forcing = np.asarray(residuals) @ (w @ v)
     y = modal_response(np.sqrt(np.maximum(w2, 0.0)), forcing, times)
-    gram = v.T @ (w.T @ w) @ v  # |W v y|^2 = y^T gram y
+    wu = w[: 3 * model.n_spheres]
+    gram = v.T @ (wu.T @ wu) @ v  # |W_u v y|^2 = y^T gram y
     return np.sqrt(np.maximum(np.einsum("fi,ij,fj->f", y, gram, y), 0.0))
 
 
@@ -240,7 +250,7 @@ def error_estimate(model: dy.Model, rmap, recording, histories=None, *, jacobi_i
         raise ValueError("error_estimate: the run must be recorded with frame_forces (dy.make_recorder(..., frame_forces=True))")
     fields = np.asarray(recording.fields)
     n_frames = fields.shape[0]
-    fields = fields.reshape(n_frames, -1)
+    fields = fields.reshape(n_frames, -1)[:, : 3 * model.n_spheres]
     scale = CALIBRATION if calibration is None else float(calibration)
     residuals = frame_residuals(model, rmap, recording.frame_forces)
     jacobi_inv = block_jacobi(model) if jacobi_inv is None else jacobi_inv
