@@ -36,8 +36,9 @@ def hyper_estimated_error(plain, recording: dy.Recording) -> tuple[np.ndarray, d
     more than the hyper-reduced run itself (its steps are rom_step / hrom_step times cheaper).
     Frames the plain run did not store count its estimate's RMS."""
     t0 = time.perf_counter()
-    fields = np.asarray(recording.fields).reshape(recording.fields.shape[0], -1)
     plain_fields = np.asarray(plain.fields).reshape(plain.fields.shape[0], -1)
+    # With rotations the recording has [u; r theta]; the plain case keeps the displacements.
+    fields = np.asarray(recording.fields).reshape(recording.fields.shape[0], -1)[:, : plain_fields.shape[1]]
     _, ia, ib = np.intersect1d(recording.field_steps, plain.field_steps, return_indices=True)
     unorm = np.linalg.norm(fields, axis=1)
     keep = unorm > 0

@@ -1,6 +1,8 @@
 """Error and comparison measures between full-order, reduced-order and reference results."""
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 
 
@@ -64,9 +66,15 @@ def _rows(u) -> np.ndarray:
 
 def shared_frames(reference, prediction) -> tuple[np.ndarray, np.ndarray]:
     """The fields ([frames, D]) of two runs at the steps both stored; each run is anything with
-    ``field_steps`` and ``fields`` (a results case, a recording)."""
+    ``field_steps`` and ``fields`` (a results case, a recording). With rotations a
+    recording's fields are [u; r theta] (6N) and a results case's the displacements (3N): then the
+    displacements are compared."""
     _, ia, ib = np.intersect1d(reference.field_steps, prediction.field_steps, return_indices=True)
-    return _rows(reference.fields)[ia], _rows(prediction.fields)[ib]
+    ref, pred = _rows(reference.fields)[ia], _rows(prediction.fields)[ib]
+    d = min(ref.shape[1], pred.shape[1])
+    if max(ref.shape[1], pred.shape[1]) == 2 * d:
+        ref, pred = ref[:, :d], pred[:, :d]
+    return ref, pred
 
 
 def rmse_on_shared_steps(reference, prediction) -> tuple[float, int]:
@@ -134,8 +142,18 @@ def reduced_run_errors(reference, prediction, basis, free) -> dict[str, float | 
     case attributes of the results file: ``rmse_percent`` (Eq. 24), ``rmse_frames``,
     ``rmse_lower_bound_percent`` (best basis of that size, :func:`basis_rmse_floor`),
     ``rmse_projection_percent`` (the truth projected onto ``basis``, :func:`projection_rmse_percent`)
-    and ``rmse_global_percent`` (:func:`global_error_percent`); all in percent."""
+    and ``rmse_global_percent`` (:func:`global_error_percent`); all in percent.
+
+    With rotations the prediction's fields and the basis have 6N rows ([u; r theta]) and the
+    reference, a results case, keeps the displacements (3N): the errors are those of the
+    displacements, and the floors those of the basis' displacement rows (u = Phi_u q in any run in
+    the basis, so the projection onto span(Phi_u) still bounds it)."""
     ref, pred = shared_frames(reference, prediction)
+    d = ref.shape[1]
+    if np.asarray(basis.modes).shape[0] > d:
+        free = np.asarray(free).reshape(-1)[:d]
+        basis = dataclasses.replace(basis, modes=np.asarray(basis.modes)[:d],
+                                    mean=np.asarray(basis.mean).reshape(-1)[:d])
     return {"rmse_percent": rmse_percent(ref, pred), "rmse_frames": int(ref.shape[0]),
             "rmse_lower_bound_percent": basis_rmse_floor(ref, basis, free),
             "rmse_projection_percent": projection_rmse_percent(ref, basis, free),
