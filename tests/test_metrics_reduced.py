@@ -92,3 +92,20 @@ def test_speed_ups_count_compilation_and_offline_work():
     assert metrics.speed_ups(full, case) == (25.0, 6.0)
     assert metrics.speed_ups(None, case) == (None, None)
     assert metrics.speed_ups(full, SimpleNamespace(wall_time_s=2.0, compile_time_s=0.0, attrs={})) == (50.0, 60.0)
+
+
+def test_errors_of_a_rotating_run_are_those_of_its_displacements():
+    """A rotating recording has [u; r theta] (6N), its full-order results case u (3N): the errors
+    compare u, and the floors use the basis' displacement rows. One sphere, basis (1, 0, 0 | 0, 1, 0)
+    / sqrt(2): its u rows span e0, so the truth (3, 4, 0) projects to (3, 0, 0), 80 %."""
+    from jaxdem_pod.reduced import pod
+    truth = SimpleNamespace(field_steps=np.array([10]), fields=np.array([[3.0, 4.0, 0.0]]))
+    run = SimpleNamespace(field_steps=np.array([10]), fields=np.array([[3.0, 1.0, 0.0, 7.0, 7.0, 7.0]]))
+    basis = pod.Basis(modes=np.array([[1.0], [0.0], [0.0], [0.0], [1.0], [0.0]]) / np.sqrt(2), values=np.ones(1),
+                      mean=np.zeros(6))
+    free = np.array([True, True, False, True, True, True])
+    got = metrics.reduced_run_errors(truth, run, basis, free)
+    assert got["rmse_percent"] == pytest.approx(60.0, rel=1e-12)  # |(0, 3, 0)| / |(3, 4, 0)|
+    assert got["rmse_global_percent"] == pytest.approx(60.0, rel=1e-12)
+    assert got["rmse_projection_percent"] == pytest.approx(80.0, rel=1e-12)
+    assert metrics.rmse_on_shared_steps(truth, run) == (pytest.approx(60.0, rel=1e-12), 1)
