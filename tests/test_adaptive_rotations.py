@@ -36,7 +36,7 @@ def test_indicator_follows_the_softening_with_rotations(cases):
     attrs, rolling = cases["adaptive_indicator"]
     assert abs(attrs["peak_stress_error"]) <= 0.02          # +0.30 %
     assert abs(attrs["strain_at_peak_error"]) <= 0.05       # +1.87 %
-    assert attrs["curve_l2_error"] <= 0.10                  # 0.052
+    assert attrs["curve_l2_error"] <= 0.10                  # 0.049 on main (0.052 on its branch)
     assert attrs["full_order_steps"] < 2000                 # 1720 of 4000
     # The guard fires only once the failure starts (rolling 0.35 from step ~2880, < 0.13 before).
     assert rolling[rolling[:, 1] > 0.1, 0].min() >= 2200
@@ -46,7 +46,7 @@ def test_cycles_follow_the_peak_with_rotations(cases):
     """The cyclic run meets the peak targets; its L2 (0.118) misses 10 % on the final collapse,
     which the full-order run itself reaches differently from slightly different states."""
     attrs, rolling = cases["adaptive_T350"]
-    assert abs(attrs["peak_stress_error"]) <= 0.02          # +0.25 %
-    assert abs(attrs["strain_at_peak_error"]) <= 0.05       # -0.75 %
-    assert attrs["curve_l2_error"] <= 0.15                  # 0.118
+    assert abs(attrs["peak_stress_error"]) <= 0.02          # +0.08 % on main (+0.25 % on its branch)
+    assert abs(attrs["strain_at_peak_error"]) <= 0.05       # -0.72 % (-0.75 %)
+    assert attrs["curve_l2_error"] <= 0.15                  # 0.140 (0.118): round-off of the torque path moves the chaotic collapse
     assert rolling[rolling[:, 1] > 0.1, 0].min() >= 2200
