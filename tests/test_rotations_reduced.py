@@ -359,3 +359,16 @@ def test_energy_balance_holds_for_the_driven_cluster(cluster):
         spread.append((np.abs(dissipation).max() / work.max(), dissipation[-1] / work.max()))
     assert spread[0][0] < 1e-3
     assert spread[1][1] > 30 * spread[0][0]
+
+
+def test_results_case_gives_back_the_snapshot_fields(cluster):
+    """A rotating results case keeps u in `fields` and r theta in extra; `state_fields` gives the
+    recording's [u; r theta] back exactly (the plate's pooled snapshots are read this way)."""
+    from jaxdem_pod.app.experiments import state_fields
+    cmap = dy.full_map(cluster)
+    rec = dy.simulate(cluster, cmap, dy.initial_state(cluster, cmap), 40,
+                      dy.make_recorder(4, [1], [[3]], field_stride=10))[1]
+    result = case_result(rec, {"wall_time_s": 0.0, "compile_time_s": 0.0})
+    assert np.asarray(result.fields).reshape(len(result.fields), -1).shape[1] == 12
+    assert np.abs(rec.fields[:, 12:]).max() > 0  # the spheres did rotate
+    np.testing.assert_array_equal(state_fields(result), rec.fields)

@@ -28,6 +28,14 @@ from .errors import ExperimentBlewUp
 from .schema import ExperimentConfig
 
 
+def state_fields(result: io.CaseResult) -> np.ndarray:
+    """[F, 3N] (or [F, 6N] with rotations: u, then r theta; m) of a results case: the generalised
+    DOFs its recording had, for snapshots (`case_result` keeps the rotations in extra)."""
+    fields = np.asarray(result.fields).reshape(len(result.fields), -1)
+    rot = result.extra.get("rotation_fields")
+    return fields if rot is None else np.concatenate([fields, np.asarray(rot).reshape(len(rot), -1)], axis=1)
+
+
 def case_result(rec: dy.Recording, timings: dict, *, probe: int = 0, stress=None, strain=None,
                 modes=None, pod_values=None, dt=None, extra=None, units=None, attrs=None,
                 error_estimate=None) -> io.CaseResult:

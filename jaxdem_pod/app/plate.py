@@ -34,7 +34,7 @@ from ..studies import sweep
 from . import hyper_case, metrics, plots, report
 from .estimates import estimated_error
 from .build import build_setup, reduced_step
-from .experiments import Context, case_result
+from .experiments import Context, case_result, state_fields
 
 PAPER_RMSE = {3680.0: 0.7048, 3910.0: 0.7592, 4200.0: 0.8213, 4670.0: 0.9117, 5050.0: 0.7787}
 
@@ -171,8 +171,7 @@ def run(ctx: Context) -> str:
                       needed=want("rom") or want("own_basis"))
     train = ctx.cases(names("train", train_d), lambda: p.full_cases("train", train_d, cfg.damping.snapshot),
                       needed=want("rom") or (s.kfold and want("kfold")))
-    train_fields = {d: np.asarray(train[f"train/{rho_name(d)}"].fields).reshape(-1, 3 * p.model.n_spheres)
-                    for d in train_d} if train else {}
+    train_fields = {d: state_fields(train[f"train/{rho_name(d)}"]) for d in train_d} if train else {}
     pooled = p.basis("svd (pooled)", list(train_fields.values())) if train_fields else None
     truths = [truth.get(f"full/{rho_name(d)}") for d in pred_d]
 
