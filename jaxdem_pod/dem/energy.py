@@ -56,7 +56,8 @@ def load_work(model, out_b: sl.SlotOutputs, out_c: sl.SlotOutputs, v_on, v_ahead
     parts = [(model.bonds, out_b)] + ([(model.contacts, out_c)] if model.contacts.live else [])
     power = 0.0
     for s, out in parts:
-        # The barrier keeps XLA from recomputing the law inside the gathers' fusions (dem.assembly).
+        # The barrier keeps XLA from recomputing the law inside the gathers' fusions (without it the
+        # work records made a rotating step 2.2x dearer).
         force, sigma_t = jax.lax.optimization_barrier((sl.stack3(out.force), sl.stack3(out.sigma_t)))
         a, b = rows[s.i], rows[s.j]
         shear = jnp.where(out.active[:, None], s.area[:, None] * sigma_t, 0.0)

@@ -349,11 +349,12 @@ def run_cyclic(model: dy.Model, state: dy.State, n_steps: int, recorder: dy.Reco
         in_cycle = min(cycle_steps, n_steps - done)
         n_full = min(n_snapshots, in_cycle)
         run.full_snapshots(n_full)
-        if in_cycle > n_full and run.rolls():
-            run.full_snapshots(in_cycle - n_full)
-        elif in_cycle > n_full:
-            run.to_reduced()
-            run.reduced(in_cycle - n_full)
+        if in_cycle > n_full:
+            if run.rolls():
+                run.full_snapshots(in_cycle - n_full)
+            else:
+                run.to_reduced()
+                run.reduced(in_cycle - n_full)
         done += in_cycle
     return run.finish()
 

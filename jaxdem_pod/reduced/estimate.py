@@ -30,8 +30,9 @@ compliance misses both.
    products), and per mode the exact response of y_i'' + omega_i^2 y_i = v_i^T W^T r(t) with r
    linear in time between field frames, from rest; e_j = W V y(t_j).
 
-Per frame: est_j = 100 CALIBRATION |e_j| / |u_j| (percent; |.| the Euclidean norm over all DOFs;
-frames with u_j = 0 skipped); for the run: percent = sqrt(mean_j est_j^2), the paper's Eq. 24
+Per frame: est_j = 100 CALIBRATION |e_j| / |u_j| (percent; |.| the Euclidean norm over the
+displacement DOFs, the rotations' rows of a rotating model left out as Eq. 24 does; frames with
+u_j = 0 skipped); for the run: percent = sqrt(mean_j est_j^2), the paper's Eq. 24
 RMSE that it estimates. The time step (k > 1) is not modelled (on the shipped runs its share is
 small: docs/rom-accuracy.md).
 

@@ -37,7 +37,7 @@ from . import rom
 from .rom import ReducedMap
 
 
-def slot_contributions(basis, slots: sl.Slots, force, torque=None, radii=None) -> jax.Array:
+def slot_contributions(basis, slots: sl.Slots, force, torque=None) -> jax.Array:
     """g_e = (Phi_i - Phi_j)^T F_e [S, m] (N) for slot forces F_e on sphere i ((x, y, z) of [S] or
     [S, 3]; cpm-law 4.14). With rotations (basis [6N, m]): torque, the slot's (T_i / r_i, T_j / r_j)
     (N, `SlotOutputs.torque`: the law returns the torques over the radii) add R_i^T T_i / r_i +
@@ -54,13 +54,6 @@ def slot_contributions(basis, slots: sl.Slots, force, torque=None, radii=None) -
     return g
 
 
-def _contributions(model, basis, slots: sl.Slots, out: sl.SlotOutputs) -> jax.Array:
-    """`slot_contributions` of one slot set's law outputs (with the torques when the spheres rotate)."""
-    if not model.rotations:
-        return slot_contributions(basis, slots, out.force)
-    return slot_contributions(basis, slots, out.force, out.torque)
-
-
 @functools.partial(jax.jit, static_argnames=("k", "n_frames", "stride"))
 def _training_scan(model, cmap, basis, state, k, n_frames, stride):
     recorder = dy.make_recorder(model.n_spheres, energy=False)
@@ -69,8 +62,9 @@ def _training_scan(model, cmap, basis, state, k, n_frames, stride):
     def frame(s, _):
         # The slot forces the next step will apply: the same force call as in leapfrog_step.
         _, _, _, (out_b, out_c), _ = dy.step_force(model, cmap, s, k)
-        g = jnp.concatenate([_contributions(model, basis, model.bonds, out_b),
-                             _contributions(model, basis, model.contacts, out_c)])
+        # out.torque is None without rotations.
+        g = jnp.concatenate([slot_contributions(basis, model.bonds, out_b.force, out_b.torque),
+                             slot_contributions(basis, model.contacts, out_c.force, out_c.torque)])
         s, _ = jax.lax.scan(lambda c, _: step(c), s, None, length=stride)
         return s, g
 
