@@ -102,6 +102,11 @@ def test_frame_forces_are_the_force_the_step_integrates(case):
                                atol=1e-10 * np.abs(red.probe_acceleration).max())
     r = est.frame_residuals(model, rmap, red.frame_forces)
     assert np.abs(r @ phi).max() < 1e-10 * np.abs(red.frame_forces @ phi).max()
+    # The factors the estimate works with (R is never formed there) give R's products.
+    factors, rng = est.residual_factors(model, rmap, red.frame_forces), np.random.default_rng(0)
+    w, y = rng.standard_normal((r.shape[1], 4)), rng.standard_normal((r.shape[0], 4))
+    np.testing.assert_allclose(factors @ w, r @ w, rtol=0, atol=1e-12 * np.abs(r @ w).max())
+    np.testing.assert_allclose(factors.rmatmul(y), r.T @ y, rtol=0, atol=1e-12 * np.abs(r.T @ y).max())
 
 
 @pytest.mark.slow

@@ -50,6 +50,7 @@ def test_beam_smoke_run_schema_and_info(tmp_path, capsys):
         # The a-posteriori estimate: one value per field frame, from the reduced run alone.
         assert rom["error_estimate"].shape == (5,) and rom["error_estimate"].attrs["units"] == "%"
         assert a["error_estimate_percent"] > 0 and a["error_estimate_time_s"] > 0
+        assert a["error_estimate_setup_time_s"] > 0  # the model's first estimate: block Jacobi and compilation
         assert rom["modes"].shape == (3 * n_spheres, 5) and rom["pod_values"].shape[0] >= 5
         k = rom.attrs["k"]
         assert rom["dt"][()] == k * 7.545e-7 and rom["time"].shape == (50 // k,)

@@ -74,6 +74,19 @@ def test_svd_paths_agree(method):
     np.testing.assert_allclose(got.modes, ref.modes, atol=1e-8)  # signs are fixed by pod_basis
 
 
+def test_randomized_svd_of_an_operator_never_formed():
+    """x = D A with D diagonal, known only by its products: the leading singular values and
+    vectors of the explicit matrix (LAPACK), to round-off for a spectrum that decays."""
+    rng = np.random.default_rng(5)
+    a = _fields(rng, frames=200, spheres=100, rank=30, decay=0.7)[0].T  # [300, 200]
+    d = rng.uniform(0.5, 2.0, size=a.shape[0])
+    u_ref, s_ref, _ = np.linalg.svd(d[:, None] * a, full_matrices=False)
+    u, s = pod.randomized_svd(lambda w: d[:, None] * (a @ w), lambda y: a.T @ (d[:, None] * y), a.shape, 8, seed=1)
+    assert u.shape == (300, 8) and s.shape == (8,)
+    np.testing.assert_allclose(s, s_ref[:8], rtol=1e-9)
+    np.testing.assert_allclose(np.abs(np.sum(u * u_ref[:, :8], axis=0)), 1.0, atol=1e-9)  # same directions up to sign
+
+
 def test_auto_uses_randomized_for_few_modes_of_a_large_matrix():
     rng = np.random.default_rng(4)
     fields, free = _fields(rng, frames=500, spheres=300, rank=150, decay=0.9)

@@ -17,15 +17,20 @@ def estimated_error(model: dy.Model, rmap, recording: dy.Recording, final: dy.St
     """(error_estimate [frames] %, attrs) of a plain reduced run of `model` in `rmap`, recorded with
     frame_forces, whose final state is `final` (its bond histories give the stiffness).
 
-    attrs: error_estimate_percent (the run's estimated Eq. 24 RMSE, %) and error_estimate_time_s
-    (s: m + n_enrich linearised forces and the transport; the frames' forces came with the run).
+    attrs: error_estimate_percent (the run's estimated Eq. 24 RMSE, %), error_estimate_time_s
+    (s: m + n_enrich linearised forces and the transport; the frames' forces came with the run)
+    and error_estimate_setup_time_s (s: what the model's estimates share, the block-Jacobi
+    stiffness and the one compilation of the linearised force, as a run's compile_time_s is kept
+    apart from its wall_time_s; nonzero in the first case of each model only).
     jacobi: () -> `estimate.block_jacobi(model)`, memoised by the caller over the cases of one
-    model and made inside the timing, so that the first case's time includes it (and the one
-    compilation of the linearised force that every estimate of the model shares)."""
+    model."""
     t0 = time.perf_counter()
+    jacobi_inv = jacobi()
+    t1 = time.perf_counter()
     per_frame, percent = estimate.error_estimate(model, rmap, recording, (final.bonds, final.contacts),
-                                                 jacobi_inv=jacobi())
-    return per_frame, {"error_estimate_percent": percent, "error_estimate_time_s": time.perf_counter() - t0}
+                                                 jacobi_inv=jacobi_inv)
+    return per_frame, {"error_estimate_percent": percent, "error_estimate_time_s": time.perf_counter() - t1,
+                       "error_estimate_setup_time_s": t1 - t0}
 
 
 def hyper_estimated_error(plain, recording: dy.Recording) -> tuple[np.ndarray, dict]:

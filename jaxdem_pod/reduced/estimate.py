@@ -56,8 +56,8 @@ import scipy.linalg
 from ..dem import dynamics as dy
 from . import pod, rom
 
-__all__ = ["CALIBRATION", "N_ENRICH", "error_estimate", "block_jacobi", "enrichment", "frame_residuals", "rest_histories",
-           "modal_response", "transported_error"]
+__all__ = ["CALIBRATION", "N_ENRICH", "FrameResiduals", "error_estimate", "block_jacobi", "enrichment", "frame_residuals",
+           "residual_factors", "rest_histories", "modal_response", "transported_error"]
 
 # Factor on the transported error (dimensionless). 1: the equation above as it stands; checked (not
 # fitted) on the shipped experiments, see docs/rom-accuracy.md and benchmarks/error_estimate.py.
@@ -124,14 +124,43 @@ def block_jacobi(model: dy.Model) -> jax.Array:
     return jnp.asarray(np.where(free[:, :, None] & free[:, None, :], inv, 0.0))
 
 
-def frame_residuals(model: dy.Model, rmap, forces) -> np.ndarray:
-    """r_j = (I - M Phi M_q^-1 Phi^T) f_j [F, 3N] (N) on the free DOFs of full-order forces
-    forces [F, 3N] (N): what of each force the Galerkin run's acceleration M Phi qddot leaves out."""
+@dataclasses.dataclass(frozen=True)
+class FrameResiduals:
+    """The residuals R = F - C P^T [frames, 3N] (N) of `frame_residuals`, kept as factors so that R
+    is never formed: F the frames' full-order forces on the free DOFs [frames, 3N] (N), C = F Phi
+    M_q^-T [frames, m] and P = M Phi on the free DOFs [3N, m]. A product with R costs one with F
+    and O((frames + 3N) m) more."""
+
+    forces: np.ndarray
+    coeffs: np.ndarray
+    mass_basis: np.ndarray
+
+    def __matmul__(self, w):
+        """R w [frames, p] of w [3N, p]."""
+        return self.forces @ w - self.coeffs @ (self.mass_basis.T @ w)
+
+    def rmatmul(self, y):
+        """R^T y [3N, p] of y [frames, p]."""
+        return self.forces.T @ y - self.mass_basis @ (self.coeffs.T @ y)
+
+    def dense(self) -> np.ndarray:
+        return self.forces - self.coeffs @ self.mass_basis.T
+
+
+def residual_factors(model: dy.Model, rmap, forces) -> FrameResiduals:
+    """The residuals r_j = (I - M Phi M_q^-1 Phi^T) f_j on the free DOFs of full-order forces
+    forces [F, 3N] (N), as factors (`FrameResiduals`)."""
     free = np.asarray(model.free)
     f = np.where(free, np.asarray(forces), 0.0)
     phi = np.asarray(rmap.basis)
-    accel = (f @ phi) @ np.asarray(rmap.mass_inv).T @ phi.T  # Phi M_q^-1 Phi^T f_j, per row
-    return np.where(free, f - np.asarray(model.dof_masses()) * accel, 0.0)
+    mass_basis = np.where(free[:, None], np.asarray(model.dof_masses())[:, None] * phi, 0.0)
+    return FrameResiduals(forces=f, coeffs=(f @ phi) @ np.asarray(rmap.mass_inv).T, mass_basis=mass_basis)
+
+
+def frame_residuals(model: dy.Model, rmap, forces) -> np.ndarray:
+    """r_j = (I - M Phi M_q^-1 Phi^T) f_j [F, 3N] (N) on the free DOFs of full-order forces
+    forces [F, 3N] (N): what of each force the Galerkin run's acceleration M Phi qddot leaves out."""
+    return residual_factors(model, rmap, forces).dense()
 
 
 def rest_histories(model: dy.Model):
@@ -152,8 +181,9 @@ def _rest_stiffness(model, histories):
 
 @jax.jit
 def _stiffness_chunk(model, histories, columns):
-    """K c (N) for each row c [COLUMN_CHUNK, 3N] of columns, K of `_rest_stiffness`."""
-    return jax.vmap(_rest_stiffness(model, histories))(columns)
+    """K c (N) for each row c [COLUMN_CHUNK, 3N] of columns, K of `_rest_stiffness`, one row at a
+    time (vmapped, the batched gathers and scatters cost 2x more, 7x with rotations)."""
+    return jax.lax.map(_rest_stiffness(model, histories), columns)
 
 
 def _stiffness_columns(model, columns, histories):
@@ -169,19 +199,24 @@ def _stiffness_columns(model, columns, histories):
     return np.concatenate(out)[:n]
 
 
-def enrichment(model: dy.Model, rmap, residuals, jacobi_inv, n: int = N_ENRICH) -> np.ndarray:
+def _blocks_times(blocks, z):
+    """blockdiag(blocks) z [B*3, p] for blocks [B, 3, 3] and z [B*3, p]: one batched 3x3 product."""
+    return np.matmul(blocks, z.reshape(blocks.shape[0], 3, -1)).reshape(z.shape)
+
+
+def enrichment(model: dy.Model, rmap, residuals: FrameResiduals, jacobi_inv, n: int = N_ENRICH) -> np.ndarray:
     """Psi [3N, n'] (1/sqrt(kg)), n' <= n: the first n left singular vectors of the quasi-static
-    error shapes D^-1 r_j of the residuals [F, 3N] (N), made M-orthogonal to the basis and
-    M-orthonormal (Psi^T M Psi = I). Directions the residual does not reach are dropped."""
-    n_frames = residuals.shape[0]
-    # D^-1 r_j sphere by sphere, as one batched 3x3 product (several times faster than einsum).
-    shapes = np.matmul(np.asarray(residuals).reshape(n_frames, -1, 1, 3),
-                       np.transpose(np.asarray(jacobi_inv), (0, 2, 1))).reshape(n_frames, -1)
-    # Only the n leading directions are needed: pod's randomised range finder costs a fraction of
-    # the [F, F] Gram matrix and its eigenpairs (0.1 s against 0.5 s for the beam's 600 frames).
-    u, s = pod.thin_svd(shapes.T, "randomized", n, seed=0)
+    error shapes D^-1 r_j of the residuals (`FrameResiduals`, F frames), made M-orthogonal to the
+    basis and M-orthonormal (Psi^T M Psi = I). Directions the residual does not reach are dropped."""
+    d_inv = np.asarray(jacobi_inv)
+    d_inv_t = np.transpose(d_inv, (0, 2, 1))
+    n_dofs, n_frames = residuals.forces.shape[1], residuals.forces.shape[0]
+    # X = D^-1 R^T by its products only (X w = D^-1 (R^T w), X^T y = R (D^-T y)): neither R nor X is
+    # formed, and only the n leading directions are found (a fraction of the [F, F] Gram matrix).
+    u, s = pod.randomized_svd(lambda w: _blocks_times(d_inv, residuals.rmatmul(w)),
+                              lambda y: residuals @ _blocks_times(d_inv_t, y), (n_dofs, n_frames), n, seed=0)
     if s.size == 0 or s[0] <= 0.0:
-        return np.zeros((residuals.shape[1], 0))
+        return np.zeros((n_dofs, 0))
     # Singular values below 1e-6 of the largest are round-off.
     u = u[:, : min(n, int(np.sum(s > 1e-6 * s[0])))]
     phi, m = np.asarray(rmap.basis), np.asarray(model.dof_masses())
@@ -212,16 +247,16 @@ def modal_response(omega, forcing, times) -> np.ndarray:
     return out
 
 
-def transported_error(model: dy.Model, rmap, psi, residuals, times, histories) -> np.ndarray:
+def transported_error(model: dy.Model, rmap, psi, residuals: FrameResiduals, times, histories) -> np.ndarray:
     """|e(t_j)| [F] (m) at times [F] (s) of the error-transport equation M e'' + K e = r(t) in
     W = [Phi, psi], K the stiffness of `_rest_stiffness` with the given (bond, contact) histories,
-    r the residuals [F, 3N] (N) at those times, linear in time in between. With rotations the
+    r the residuals (`FrameResiduals`) at those times, linear in time in between. With rotations the
     equation runs on all 6N DOFs and |e| is that of the displacements (the 3N rows Eq. 24 measures)."""
     w = np.concatenate([np.asarray(rmap.basis), np.asarray(psi)], axis=1)
     kw = _stiffness_columns(model, w.T, histories) @ w
     mw = w.T @ (np.asarray(model.dof_masses())[:, None] * w)
     w2, v = scipy.linalg.eigh(0.5 * (kw + kw.T), mw)  # v^T mw v = I
-    forcing = np.asarray(residuals) @ (w @ v)
+    forcing = residuals @ (w @ v)
     y = modal_response(np.sqrt(np.maximum(w2, 0.0)), forcing, times)
     wu = w[: 3 * model.n_spheres]
     gram = v.T @ (wu.T @ wu) @ v  # |W_u v y|^2 = y^T gram y
@@ -253,7 +288,7 @@ def error_estimate(model: dy.Model, rmap, recording, histories=None, *, jacobi_i
     n_frames = fields.shape[0]
     fields = fields.reshape(n_frames, -1)[:, : 3 * model.n_spheres]
     scale = CALIBRATION if calibration is None else float(calibration)
-    residuals = frame_residuals(model, rmap, recording.frame_forces)
+    residuals = residual_factors(model, rmap, recording.frame_forces)
     jacobi_inv = block_jacobi(model) if jacobi_inv is None else jacobi_inv
     psi = enrichment(model, rmap, residuals, jacobi_inv, n_enrich)
     times = np.asarray(recording.field_steps, np.int64) * float(model.dt)

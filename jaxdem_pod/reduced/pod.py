@@ -76,16 +76,24 @@ def thin_svd(x: np.ndarray, method: str, rank: int | None, seed: int):
         s = np.sqrt(w[keep])
         return (x @ v[:, keep]) / s, s
     if method == "randomized":
-        r = min(rank or 100, min(n, f))
-        p = min(r + 10, min(n, f))
-        rng = np.random.default_rng(seed)
-        y = x @ rng.standard_normal((f, p))
-        for _ in range(3):
-            y = x @ (x.T @ np.linalg.qr(y)[0])
-        q = np.linalg.qr(y)[0]
-        ub, s, _ = np.linalg.svd(q.T @ x, full_matrices=False)
-        return (q @ ub)[:, :r], s[:r]
+        return randomized_svd(lambda w: x @ w, lambda y: x.T @ y, x.shape, rank or 100, seed)
     raise ValueError(f"svd method: must be one of auto, svd, snapshots, randomized (got {method!r})")
+
+
+def randomized_svd(apply, apply_t, shape: tuple[int, int], rank: int, seed: int):
+    """(U, s): the leading `rank` left singular vectors and singular values of a matrix x of shape
+    (n, f) known only by its products apply(w) = x w (w [f, p]) and apply_t(y) = x^T y (y [n, p]):
+    a range finder with 10 extra columns and three power iterations (Halko et al. 2011), so x is
+    never formed (the error estimate's x = D^-1 R^T, `reduced.estimate`)."""
+    n, f = shape
+    r = min(rank, n, f)
+    p = min(r + 10, n, f)
+    y = apply(np.random.default_rng(seed).standard_normal((f, p)))
+    for _ in range(3):
+        y = apply(apply_t(np.linalg.qr(y)[0]))
+    q = np.linalg.qr(y)[0]
+    ub, s, _ = np.linalg.svd(apply_t(q).T, full_matrices=False)
+    return (q @ ub)[:, :r], s[:r]
 
 
 def pod_basis(fields, free, *, n_modes: int | None = None, energy_tol: float | None = None,

@@ -263,10 +263,12 @@ def reduced_stiffness(model: dy.Model, rmap: ReducedMap, state: dy.State | None 
 @jax.jit
 def _reduced_stiffness(model, rmap, state):
     # One compiled program per shape: linearising outside jit re-traced the force op by op and
-    # recompiled the vmapped tangent at every call (most of a small reduced case's cost).
+    # recompiled the tangent at every call (most of a small reduced case's cost). The columns go
+    # through the tangent one at a time (lax.map): vmapped, XLA:CPU's batched gathers and scatters
+    # cost 1.5-2.4x more, 6-7x with rotations (m = 10-100, beam; NOTES.md).
     u, v, _ = dy.force_inputs(model, rmap, state)
     kop = stiffness_operator(model, state, u, v, model.dt)
-    kr = rmap.basis.T @ jax.vmap(kop, in_axes=1, out_axes=1)(rmap.basis)
+    kr = rmap.basis.T @ jax.lax.map(kop, rmap.basis.T).T
     return 0.5 * (kr + kr.T)
 
 
