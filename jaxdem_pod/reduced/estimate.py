@@ -59,9 +59,12 @@ from . import pod, rom
 __all__ = ["CALIBRATION", "N_ENRICH", "FrameResiduals", "error_estimate", "block_jacobi", "enrichment", "frame_residuals",
            "residual_factors", "rest_histories", "modal_response", "transported_error"]
 
-# Factor on the transported error (dimensionless). 1: the equation above as it stands; checked (not
-# fitted) on the shipped experiments, see docs/rom-accuracy.md and benchmarks/error_estimate.py.
-CALIBRATION = 1.0
+# Factor on the transported error (dimensionless), calibrated once on the shipped experiments
+# (docs/rom-accuracy.md, benchmarks/error_estimate.py): the equation as it stands read 0.19-1.34x the
+# true RMSE over their 52 reduced cases, low where damage or the larger step adds error it does not
+# model and never above 1.34x; 2 is the geometric middle of that range (1.98), so the estimate errs
+# on the safe side and every case lies within a factor 3 (any factor in 1.79-2.24 would).
+CALIBRATION = 2.0
 # Directions of the enrichment Psi beyond the basis.
 N_ENRICH = 20
 # Enrichment directions (unit vectors) whose squared M-norm after the projection off Phi falls below
