@@ -41,9 +41,10 @@ def cases(path):
 
 
 def main(paths):
-    rows = []
+    rows, attrs = [], []
     for path in paths:
         for name, a in cases(path):
+            attrs.append(a)
             wall, comp, est_t = a["wall_time_s"], a["compile_time_s"], a["error_estimate_time_s"]
             setup = float(a.get("error_estimate_setup_time_s", 0.0))
             rows.append((name, a["kind"], int(a["k"]), a["rmse_percent"], a["error_estimate_percent"],
@@ -65,6 +66,14 @@ def main(paths):
         print(f"plain reduced cases ({len(plain)}): estimate time / run wall median {np.median(c1):.3f} "
               f"(max {c1.max():.3f}), (estimate + setup) / (run wall + compile) median {np.median(c2):.3f} "
               f"(max {c2.max():.3f})")
+        for path in paths:  # the setup is shared by a model's cases: the experiment's totals
+            stem = Path(path).stem + ":"
+            mine = [(a, r) for a, r in zip(attrs, rows) if r[0].startswith(stem) and r[1] == "reduced"]
+            if mine:
+                est_total = sum(r[5] + r[6] for _, r in mine)
+                run_total = sum(a["wall_time_s"] + a["compile_time_s"] for a, _ in mine)
+                print(f"{Path(path).stem}: {len(mine)} plain cases, estimates + setup {est_total:.3g} s against their "
+                      f"runs' wall + compile {run_total:.3g} s ({est_total / run_total:.3f})")
     return rows
 
 

@@ -228,6 +228,13 @@ def test_uniaxial_smoke(tmp_path):
                 assert key in g.attrs
         assert cases["adaptive_T30"].attrs["full_order_steps"] == 20
         assert cases["full"]["stress"][10] > 0  # tension positive
+        # The fixed basis' a-posteriori estimate: one value per field frame (every 10 steps), from
+        # the reduced run alone; the first frame (rest, u = 0) has none.
+        fixed = cases["rom_fixed_m5"]
+        assert fixed["error_estimate"].shape == (6,) and fixed["error_estimate"][0] == 0
+        assert np.all(fixed["error_estimate"][1:] > 0) and fixed.attrs["error_estimate_percent"] > 0
+        assert 0 <= fixed.attrs["rmse_lower_bound_percent"] <= fixed.attrs["rmse_projection_percent"] \
+            <= fixed.attrs["rmse_percent"] and fixed.attrs["rmse_frames"] == 6
     # the packaged YADE reference of the tension set-up lines up with these 60 steps
     assert "Full order vs YADE" in (tmp_path / "uniaxial_tension.md").read_text()
 

@@ -4,7 +4,8 @@ Figs. 12-14).
 Cases:
 - `full`: the full-order run;
 - `rom_fixed_m<m>`: reduced order from t = 0 with the m-mode POD basis of the first
-  adaptive.fixed_snapshot_steps displacement fields (every step) of the full run, no updates;
+  adaptive.fixed_snapshot_steps displacement fields (every step) of the full run, no updates, and
+  the a-posteriori estimate of its field error (`app.estimates`, as the beam's and plate's);
 - `adaptive_T<T>`: cyclic mode updates, cycles of T steps whose first adaptive.n_snapshots steps
   run full order (paper section 5.1; `reduced.adaptive.run_cyclic`), adaptive.modes modes, plus
   (adaptive.lifting, beyond the paper) the static lifting of the end motion in every basis;
@@ -32,9 +33,10 @@ import numpy as np
 
 from ..dem import dynamics as dy
 from ..reduced import adaptive as ad
-from ..reduced import pod, rom
+from ..reduced import estimate, pod, rom
 from . import metrics, plots, report
 from .build import build_setup
+from .estimates import estimated_error
 from .experiments import Context, case_result
 
 # The YADE run of the tension set-up (tests/yade/beam_reference.py tension), shipped with the package.
@@ -105,14 +107,20 @@ def full_case(ctx: Context, setup, head):
     return _result(ctx, dy.Recording.concatenate(parts), timings, {"kind": "full", "full_order_steps": steps})
 
 
-def run_fixed(ctx: Context, setup, name: str, basis: pod.Basis, full):
+def run_fixed(ctx: Context, setup, name: str, basis: pod.Basis, full, jacobi):
+    """Case `rom_fixed_m<m>` in `basis`, with its error estimate (`estimated_error`; jacobi: the
+    model's memoised `estimate.block_jacobi`)."""
     cfg = ctx.config
     model = setup.model
     rmap = rom.reduced_map(model, basis)
-    _, rec, timings = ctx.simulate(name, model, rmap, dy.initial_state(model, rmap), cfg.time.steps, setup.recorder())
+    final, rec, timings = ctx.simulate(name, model, rmap, dy.initial_state(model, rmap), cfg.time.steps,
+                                       setup.recorder(frame_forces=True))
+    per_frame, est = estimated_error(model, rmap, rec, final, jacobi)
     attrs = {"kind": "reduced", "n_modes": basis.n_modes, "full_order_steps": 0,
-             "offline_snapshot_steps": _fixed_steps(cfg)}
-    return _result(ctx, rec, timings, attrs, full, modes=basis.modes, pod_values=basis.values)
+             "offline_snapshot_steps": _fixed_steps(cfg), **est}
+    if full is not None:  # the field errors the estimate stands for (Eq. 24 and its floors)
+        attrs.update(metrics.reduced_run_errors(full, rec, basis, np.asarray(model.free)))
+    return _result(ctx, rec, timings, attrs, full, modes=basis.modes, pod_values=basis.values, error_estimate=per_frame)
 
 
 def _adaptive_result(ctx: Context, out: ad.AdaptiveRun, attrs: dict, full):
@@ -196,9 +204,10 @@ def run(ctx: Context) -> str:
     head = first_steps(ctx, setup) if not ctx.done("full") or any(ctx.pending(n) for n in fixed) else None
     full = ctx.case("full", lambda: full_case(ctx, setup, head), needed=True)
     results = {"full": full}
+    jacobi = functools.cache(lambda: estimate.block_jacobi(setup.model))
     for name, m in fixed.items():
         results[name] = ctx.case(name, lambda: run_fixed(
-            ctx, setup, name, pod.pod_basis(head[1].fields, np.asarray(setup.model.free), n_modes=m), full))
+            ctx, setup, name, pod.pod_basis(head[1].fields, np.asarray(setup.model.free), n_modes=m), full, jacobi))
     lifting = functools.cache(lambda: _timed(lambda: end_lifting(setup.model)) if a.lifting else (None, 0.0))
     runs = {f"adaptive_T{t}": t for t in a.cycle_steps} | ({"adaptive_indicator": None} if a.indicator else {})
     for name, t in runs.items():
@@ -229,11 +238,13 @@ def _report(ctx: Context, results: dict, yade: dict | None) -> str:
     ]
     rows = [[n, r.attrs["peak_stress_pa"] / 1e6, r.attrs["strain_at_peak"] * 1e3,
              r.attrs.get("peak_stress_error"), r.attrs.get("strain_at_peak_error"), r.attrs.get("curve_l2_error"),
-             r.attrs["full_order_steps"], r.attrs.get("n_updates"), r.wall_time_s, r.compile_time_s,
+             r.attrs.get("error_estimate_percent"), r.attrs["full_order_steps"], r.attrs.get("n_updates"), r.wall_time_s,
+             r.compile_time_s,
              r.attrs.get("offline_time_s"), *(metrics.speed_ups(full, r) if r is not full else (None, None))]
             for n, r in results.items()]
     table = report.markdown_table(["case", "peak stress [MPa]", "strain at peak [1e-3]", "peak error (rel.)",
-                                   "strain-at-peak error (rel.)", "curve L2 error vs full", "full-order steps",
+                                   "strain-at-peak error (rel.)", "curve L2 error vs full",
+                                   "estimated field RMSE % (fixed bases, from the reduced run alone)", "full-order steps",
                                    "bases built", "wall s", "compile s", "offline s", "online speed-up",
                                    "end-to-end speed-up"], rows)
     sections = [("Cases vs the full-order run", table, [])]
