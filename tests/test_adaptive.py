@@ -235,6 +235,12 @@ def test_uniaxial_smoke(tmp_path):
         assert np.all(fixed["error_estimate"][1:] > 0) and fixed.attrs["error_estimate_percent"] > 0
         assert 0 <= fixed.attrs["rmse_lower_bound_percent"] <= fixed.attrs["rmse_projection_percent"] \
             <= fixed.attrs["rmse_percent"] and fixed.attrs["rmse_frames"] == 6
+        # Adaptive: each reduced stretch's estimate from its switch state, 0 on full-order frames
+        # (T30 with 10 snapshot steps: the frames at steps 0 and 30 are full order, 10 and 40 the
+        # switches, where the reduced state is exact, 20 and 50 inside the reduced stretches).
+        est = cases["adaptive_T30"]["error_estimate"][()]
+        assert est.shape == (6,) and est[0] == est[1] == est[3] == est[4] == 0 and est[2] > 0 and est[5] > 0
+        assert cases["adaptive_T30"].attrs["error_estimate_percent"] > 0
     # the packaged YADE reference of the tension set-up lines up with these 60 steps
     assert "Full order vs YADE" in (tmp_path / "uniaxial_tension.md").read_text()
 

@@ -137,12 +137,19 @@ def _adaptive_result(ctx: Context, out: ad.AdaptiveRun, attrs: dict, full):
              "indicator": out.indicator}
     units = {"extra/phase_start": "step", "extra/phase_full_order": "1", "extra/phase_step_multiple": "1",
              "extra/indicator": "step, 1"}
+    kw = {}
+    if out.error_estimate is not None:
+        n3 = out.recording.fields.shape[1] // (2 if ctx.config.model.rotations else 1)  # the displacements
+        attrs.update(error_estimate_percent=estimate.eq24_percent(out.error_estimate, out.recording.fields[:, :n3]),
+                     error_estimate_time_s=out.timings["error_estimate_time_s"],
+                     error_estimate_setup_time_s=out.timings["error_estimate_setup_time_s"])
+        kw["error_estimate"] = out.error_estimate
     if ctx.config.model.rotations:
         # The rolling guard's checks (step, rotation / translation increment of the window).
         extra["rolling"] = out.rolling
         units["extra/rolling"] = "step, 1"
         attrs["rolling_tolerance"] = ctx.config.adaptive.rolling_tolerance
-    return _result(ctx, out.recording, timings, attrs, full, extra=extra, units=units)
+    return _result(ctx, out.recording, timings, attrs, full, extra=extra, units=units, **kw)
 
 
 def end_lifting(model) -> np.ndarray:
@@ -153,9 +160,11 @@ def end_lifting(model) -> np.ndarray:
     return rom.static_lifting(model, state, d / np.abs(d).max())[:, None]
 
 
-def run_adaptive(ctx: Context, setup, name: str, full, cycle_steps: int | None, lifting=None, offline_s: float = 0.0):
+def run_adaptive(ctx: Context, setup, name: str, full, cycle_steps: int | None, jacobi, lifting=None,
+                 offline_s: float = 0.0):
     """Cyclic (cycle_steps given) or indicator-driven updates through the runner's `simulate`;
-    `lifting` ([3N, e] or None) joins every updated basis; offline_s: the time it took (s)."""
+    `lifting` ([3N, e] or None) joins every updated basis; offline_s: the time it took (s);
+    jacobi: the model's memoised `estimate.block_jacobi` (the reduced stretches' error estimates)."""
     cfg, a = ctx.config, ctx.config.adaptive
     model = setup.model
     cmap = dy.full_map(model)
@@ -165,7 +174,7 @@ def run_adaptive(ctx: Context, setup, name: str, full, cycle_steps: int | None, 
         return ctx.simulate(case, model, cmap, state, n_steps, recorder, label=label, k=k)
 
     common = dict(n_snapshots=a.n_snapshots, n_modes=a.modes, simulate=simulate, label=name, lifting=lifting,
-                  max_step_multiple=a.max_step_multiple, rolling_tolerance=a.rolling_tolerance)
+                  max_step_multiple=a.max_step_multiple, rolling_tolerance=a.rolling_tolerance, estimate_error=jacobi)
     state = dy.initial_state(model, cmap)
     if cycle_steps is not None:
         out = ad.run_cyclic(model, state, cfg.time.steps, setup.recorder(), cycle_steps=cycle_steps, **common)
@@ -212,7 +221,7 @@ def run(ctx: Context) -> str:
     runs = {f"adaptive_T{t}": t for t in a.cycle_steps} | ({"adaptive_indicator": None} if a.indicator else {})
     for name, t in runs.items():
         # Every adaptive case needs the lifting: each counts its time as offline, though it is computed once.
-        results[name] = ctx.case(name, lambda: run_adaptive(ctx, setup, name, full, t, *lifting()))
+        results[name] = ctx.case(name, lambda: run_adaptive(ctx, setup, name, full, t, jacobi, *lifting()))
     return _report(ctx, {n: r for n, r in results.items() if r is not None}, yade_check(cfg, full))
 
 

@@ -43,12 +43,12 @@ import math
 import time
 from typing import Callable
 
-import jax.numpy as jnp
 import numpy as np
 
 from ..dem import dynamics as dy
 from ..pytree import replace
-from . import hyper, pod, rom
+from . import estimate, hyper, pod, rom
+from .switching import Switch, enter_reduced, leave_reduced
 
 # simulate(model, cmap, state, n_steps, recorder, label, k=1) -> (state, recording, timings); the app
 # passes its runner's `Context.simulate` (progress, blow-up guard), the default is `dy.simulate`.
@@ -57,19 +57,6 @@ Simulate = Callable[..., tuple]
 
 def _plain_simulate(model, cmap, state, n_steps, recorder, label, k=1):
     return dy.simulate(model, cmap, state, n_steps, recorder, k=k)
-
-
-@dataclasses.dataclass(frozen=True)
-class Switch:
-    """Continuity of one switch at base step `step`: relative jumps of the kinetic energy (J/J),
-    of the displacement field and of the velocity field (max-norm over the free DOFs, relative to
-    the field's max-norm before the switch)."""
-
-    step: int
-    direction: str  # "full->reduced" or "reduced->full"
-    ke_jump: float
-    u_jump: float
-    v_jump: float
 
 
 @dataclasses.dataclass(frozen=True)
@@ -91,7 +78,10 @@ class AdaptiveRun:
     bases: the POD bases built at the updates; reduced_bases: the bases [3N, m'] the reduced
     stretches ran in (POD modes, the lifting columns and the switch velocity); rolling: [w, 2] rows
     (step at the end of the window, `rolling_ratio`) of the snapshot windows checked (none without
-    a rolling tolerance; the ratio is 0 without rotations)."""
+    a rolling tolerance; the ratio is 0 without rotations); error_estimate: with `estimate_error`,
+    [frames] (%, one per field frame of `recording`) the a-posteriori estimate of the error each
+    plain reduced stretch adds from its switch state (`reduced.estimate`, start_step the switch),
+    0 on full-order frames: what an earlier stretch left in the state is not carried."""
 
     state: dy.State
     recording: dy.Recording
@@ -102,31 +92,11 @@ class AdaptiveRun:
     bases: list[pod.Basis]
     reduced_bases: list[np.ndarray]
     rolling: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros((0, 2)))
+    error_estimate: np.ndarray | None = None
 
     @property
     def full_order_steps(self) -> int:
         return sum(p.steps for p in self.phases if p.order == "full")
-
-
-def _fields_at(model: dy.Model, cmap, state: dy.State):
-    """Displacement and half-step velocity fields [3N] of a state on the free DOFs (zero elsewhere)."""
-    free = model.free
-    return (jnp.where(free, cmap.displacement(state.q), 0.0), jnp.where(free, cmap.velocity(state.qdot), 0.0))
-
-
-def _jump(before, after) -> float:
-    scale = float(jnp.max(jnp.abs(before)))
-    diff = float(jnp.max(jnp.abs(after - before)))
-    return diff / scale if scale > 0 else diff
-
-
-def _switch(model, cmap_a, state_a, cmap_b, state_b, direction) -> Switch:
-    ua, va = _fields_at(model, cmap_a, state_a)
-    ub, vb = _fields_at(model, cmap_b, state_b)
-    ke_a, ke_b = float(cmap_a.kinetic_energy(state_a.qdot)), float(cmap_b.kinetic_energy(state_b.qdot))
-    ke_jump = abs(ke_b - ke_a) / ke_a if ke_a > 0 else abs(ke_b - ke_a)
-    return Switch(step=int(state_a.n), direction=direction, ke_jump=ke_jump, u_jump=_jump(ua, ub),
-                  v_jump=_jump(va, vb))
 
 
 def rolling_ratio(model: dy.Model, fields) -> float:
@@ -142,51 +112,6 @@ def rolling_ratio(model: dy.Model, fields) -> float:
     return float(np.linalg.norm(d[n3:]) / move) if move > 0 else 0.0
 
 
-def switch_basis(model: dy.Model, modes, velocity, extra=None) -> np.ndarray:
-    """The POD modes [3N, m] with the columns of `extra` ([3N, e], e.g. the static lifting of
-    the prescribed motion, `rom.static_lifting`) and then the velocity field [3N] appended as
-    orthonormal columns.
-
-    Each appended column is the vector minus its (Euclidean) projection onto the columns before
-    it, normalised; it is left out when it lies in their span already (relative remainder below
-    1e-10) or is zero.
-    """
-    phi = np.asarray(modes)
-    free = np.asarray(model.free)
-    extra = np.zeros((phi.shape[0], 0)) if extra is None else np.asarray(extra).reshape(phi.shape[0], -1)
-    for col in [*extra.T, np.asarray(velocity)]:
-        w = np.where(free, col, 0.0)
-        norm = np.linalg.norm(w)
-        if norm == 0:
-            continue
-        # Two Gram-Schmidt passes: one leaves round-off of the size of the projection itself.
-        w = w / norm
-        for _ in range(2):
-            w = w - phi @ (phi.T @ w)
-        rest = np.linalg.norm(w)
-        if rest >= 1e-10:
-            phi = np.concatenate([phi, (w / rest)[:, None]], axis=1)
-    return phi
-
-
-def enter_reduced(model: dy.Model, basis: pod.Basis, state: dy.State, extra=None
-                  ) -> tuple[rom.ReducedMap, dy.State, Switch]:
-    """Full-order state -> reduced model with u_ref = u(t_s), q = 0, the columns of `extra` and
-    the switch velocity in the basis (see the module docstring); returns the map, the reduced
-    state and the switch's jumps."""
-    full = dy.full_map(model)
-    u, v = _fields_at(model, full, state)
-    rmap = rom.reduced_map(model, switch_basis(model, basis.modes, v, extra), u_ref=u)
-    reduced = rom.reduced_state(model, rmap, state, full)
-    return rmap, reduced, _switch(model, full, state, rmap, reduced, "full->reduced")
-
-
-def leave_reduced(model: dy.Model, rmap: rom.ReducedMap, state: dy.State) -> tuple[dy.State, Switch]:
-    """Reduced state -> full order (u_f = u_ref + Phi q, v_f = Phi qdot), with the switch's jumps."""
-    full_state = rom.full_state_from_reduced(model, rmap, state)
-    return full_state, _switch(model, rmap, state, dy.full_map(model), full_state, "reduced->full")
-
-
 def _with_stride(recorder: dy.Recorder, stride: int) -> dy.Recorder:
     return replace(recorder, field_stride=int(stride))
 
@@ -197,8 +122,13 @@ class _Runner:
     sub-models."""
 
     def __init__(self, model, state, recorder, simulate, n_modes, label, lifting=None, max_step_multiple=1,
-                 safety=0.9, hyper_reduction=None, rolling_tolerance=None):
+                 safety=0.9, hyper_reduction=None, rolling_tolerance=None, estimate_error=None):
         self.model, self.state, self.recorder = model, state, recorder
+        # estimate_error: () -> the model's block-Jacobi stiffness (memoised), or None (no estimate).
+        self.jacobi = estimate_error
+        self.estimates: list[tuple[np.ndarray, np.ndarray]] = []  # (field steps, % per frame) per stretch
+        self._stretch_recs: list[dy.Recording] = []
+        self._stretch_start = 0
         self.rolling_tolerance = rolling_tolerance
         self.rolling: list[tuple[int, float]] = []
         self.lifting, self.hyper = lifting, hyper_reduction
@@ -211,7 +141,8 @@ class _Runner:
         self.switches: list[Switch] = []
         self.bases: list[pod.Basis] = []
         self.reduced_bases: list[np.ndarray] = []
-        self.timings = {"wall_time_s": 0.0, "compile_time_s": 0.0, "update_time_s": 0.0}
+        self.timings = {"wall_time_s": 0.0, "compile_time_s": 0.0, "update_time_s": 0.0,
+                        "error_estimate_time_s": 0.0, "error_estimate_setup_time_s": 0.0}
         self.rmap = None  # the reduced map while in reduced order
         self.stretch = None  # the hyper-reduced stretch under way
         self._stretch_parts = 0
@@ -236,9 +167,25 @@ class _Runner:
             self.phases.append(Phase(order, start, n_steps, n_modes, k))
         return rec
 
+    def _estimate_stretch(self) -> None:
+        """The error estimate of the plain reduced stretch that ends now, from its switch state."""
+        if not self._stretch_recs:
+            return
+        t0 = time.perf_counter()
+        jacobi_inv = self.jacobi()
+        t1 = time.perf_counter()
+        rec = dy.Recording.concatenate(self._stretch_recs)
+        per_frame, _ = estimate.error_estimate(self.model, self.rmap, rec, (self.state.bonds, self.state.contacts),
+                                               jacobi_inv=jacobi_inv, start_step=self._stretch_start)
+        self.estimates.append((rec.field_steps, per_frame))
+        self._stretch_recs = []
+        self.timings["error_estimate_setup_time_s"] += t1 - t0
+        self.timings["error_estimate_time_s"] += time.perf_counter() - t1
+
     def _leave(self) -> None:
         if self.rmap is None:
             return
+        self._estimate_stretch()
         t0 = time.perf_counter()
         if self.stretch is not None:
             self.state = self.hyper.leave(self.stretch, self.rmap, self.state)
@@ -285,6 +232,7 @@ class _Runner:
         self.bases.append(basis)
         u_switch, _, _ = dy.force_inputs(self.model, dy.full_map(self.model), self.state)
         self.rmap, self.state, sw = enter_reduced(self.model, basis, self.state, self.lifting)
+        self._stretch_start = self.step
         self.reduced_bases.append(np.asarray(self.rmap.basis))
         self.switches.append(sw)
         self.k = 1
@@ -308,7 +256,12 @@ class _Runner:
         recorder = _with_stride(self.recorder, stride // k)
         n_modes = int(self.rmap.basis.shape[1])
         if self.stretch is None:
-            rec = self._run(self.model, self.rmap, recorder, n_steps, "reduced", n_modes, k)
+            estimating = self.jacobi is not None
+            rec = self._run(self.model, self.rmap, replace(recorder, frame_forces=estimating), n_steps, "reduced",
+                            n_modes, k)
+            if estimating:
+                self._stretch_recs.append(rec)
+                rec = dataclasses.replace(rec, frame_forces=None)
         else:
             sub = self.stretch.sub
             rec = self._run(sub.model, sub.cmap, sub.recorder(recorder), n_steps, "reduced", n_modes, k)
@@ -319,7 +272,14 @@ class _Runner:
 
     def finish(self, indicator=()) -> AdaptiveRun:
         self._leave()
-        return AdaptiveRun(state=self.state, recording=dy.Recording.concatenate(self.parts), phases=self.phases,
+        recording = dy.Recording.concatenate(self.parts)
+        per_frame = None
+        if self.jacobi is not None:
+            per_frame = np.zeros(recording.field_steps.shape[0])
+            for steps, values in self.estimates:
+                _, mine, theirs = np.intersect1d(recording.field_steps, steps, return_indices=True)
+                per_frame[mine] = values[theirs]
+        return AdaptiveRun(state=self.state, recording=recording, phases=self.phases, error_estimate=per_frame,
                            switches=self.switches, timings=self.timings,
                            indicator=np.asarray(indicator, float).reshape(-1, 2), bases=self.bases,
                            reduced_bases=self.reduced_bases,
@@ -329,7 +289,7 @@ class _Runner:
 def run_cyclic(model: dy.Model, state: dy.State, n_steps: int, recorder: dy.Recorder, *, cycle_steps: int,
                n_snapshots: int, n_modes: int, simulate: Simulate = _plain_simulate,
                label: str = "adaptive", lifting=None, max_step_multiple: int = 1, hyper_reduction=None,
-               rolling_tolerance: float | None = None) -> AdaptiveRun:
+               rolling_tolerance: float | None = None, estimate_error=None) -> AdaptiveRun:
     """Cyclic mode updates (paper section 5.1): every cycle of `cycle_steps` steps starts with
     `n_snapshots` full-order steps (snapshots every step), then runs reduced order with their
     `n_modes`-mode POD basis (plus `lifting`, [3N, e] columns such as `rom.static_lifting`, and
@@ -339,11 +299,13 @@ def run_cyclic(model: dy.Model, state: dy.State, n_steps: int, recorder: dy.Reco
     records are then every k base steps. With `hyper_reduction` (`hyper_stretch.HyperStretches`)
     the reduced stretches are hyper-reduced, retrained at every update. With `rolling_tolerance`
     (rotating models) a cycle whose snapshots roll past it (`rolling_ratio`) runs full order to its
-    end. The run starts and ends in full order (the returned state is a full-order state)."""
+    end. With `estimate_error` (() -> `estimate.block_jacobi(model)`, memoised) every plain reduced
+    stretch gets its error estimate (`AdaptiveRun.error_estimate`). The run starts and ends in full
+    order (the returned state is a full-order state)."""
     if not 1 <= n_snapshots <= cycle_steps:
         raise ValueError(f"n_snapshots: must be in 1..cycle_steps = {cycle_steps} (got {n_snapshots})")
     run = _Runner(model, state, recorder, simulate, n_modes, label, lifting, max_step_multiple,
-                  hyper_reduction=hyper_reduction, rolling_tolerance=rolling_tolerance)
+                  hyper_reduction=hyper_reduction, rolling_tolerance=rolling_tolerance, estimate_error=estimate_error)
     done = 0
     while done < n_steps:
         in_cycle = min(cycle_steps, n_steps - done)
@@ -362,7 +324,7 @@ def run_cyclic(model: dy.Model, state: dy.State, n_steps: int, recorder: dy.Reco
 def run_indicator(model: dy.Model, state: dy.State, n_steps: int, recorder: dy.Recorder, *, n_snapshots: int,
                   n_modes: int, tolerance: float, check_every: int = 30, simulate: Simulate = _plain_simulate,
                   label: str = "indicator", lifting=None, max_step_multiple: int = 1,
-                  hyper_reduction=None, rolling_tolerance: float | None = None) -> AdaptiveRun:
+                  hyper_reduction=None, rolling_tolerance: float | None = None, estimate_error=None) -> AdaptiveRun:
     """Indicator-driven mode updates: `n_snapshots` full-order steps build a basis, then reduced
     order runs in chunks of `check_every` steps (a multiple of the recorder's field stride keeps
     one compiled chunk shape); after each chunk the indicator, the growth of the mean bond damage
@@ -370,9 +332,10 @@ def run_indicator(model: dy.Model, state: dy.State, n_steps: int, recorder: dy.R
     full order for n_snapshots steps and rebuilds the basis from them (plus `lifting` and the switch
     velocity, the step multiple and `hyper_reduction`, as in `run_cyclic`). With `rolling_tolerance`
     (rotating models) a window whose snapshots roll past it (`rolling_ratio`) is followed by
-    another full-order window instead of a reduced stretch. indicator rows: (step, value)."""
+    another full-order window instead of a reduced stretch; `estimate_error` as in `run_cyclic`.
+    indicator rows: (step, value)."""
     run = _Runner(model, state, recorder, simulate, n_modes, label, lifting, max_step_multiple,
-                  hyper_reduction=hyper_reduction, rolling_tolerance=rolling_tolerance)
+                  hyper_reduction=hyper_reduction, rolling_tolerance=rolling_tolerance, estimate_error=estimate_error)
     checks = []
     end = int(state.n) + n_steps
     while run.step < end:

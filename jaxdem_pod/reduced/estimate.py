@@ -56,8 +56,8 @@ import scipy.linalg
 from ..dem import dynamics as dy
 from . import pod, rom
 
-__all__ = ["CALIBRATION", "N_ENRICH", "FrameResiduals", "error_estimate", "block_jacobi", "enrichment", "frame_residuals",
-           "residual_factors", "rest_histories", "modal_response", "transported_error"]
+__all__ = ["CALIBRATION", "N_ENRICH", "FrameResiduals", "error_estimate", "eq24_percent", "block_jacobi", "enrichment",
+           "frame_residuals", "residual_factors", "rest_histories", "modal_response", "transported_error"]
 
 # Factor on the transported error (dimensionless), calibrated once on the shipped experiments
 # (docs/rom-accuracy.md, benchmarks/error_estimate.py): the equation as it stands read 0.19-1.34x the
@@ -266,8 +266,16 @@ def transported_error(model: dy.Model, rmap, psi, residuals: FrameResiduals, tim
     return np.sqrt(np.maximum(np.einsum("fi,ij,fj->f", y, gram, y), 0.0))
 
 
+def eq24_percent(per_frame, fields) -> float:
+    """sqrt of the mean square of per-frame relative errors per_frame [F] (%) over the frames whose
+    displacement fields [F, ...] (m) are not zero: the paper's Eq. 24 RMSE of those values (%)."""
+    unorm = np.linalg.norm(np.asarray(fields).reshape(len(per_frame), -1), axis=1)
+    keep = unorm > 0
+    return float(np.sqrt(np.mean(np.asarray(per_frame)[keep] ** 2))) if keep.any() else 0.0
+
+
 def error_estimate(model: dy.Model, rmap, recording, histories=None, *, jacobi_inv=None, n_enrich: int = N_ENRICH,
-                   calibration: float | None = None) -> tuple[np.ndarray, float]:
+                   calibration: float | None = None, start_step: int = 0) -> tuple[np.ndarray, float]:
     """Estimated Eq. 24 error of a reduced run from its recording alone (the module docstring).
 
     Args:
@@ -280,6 +288,8 @@ def error_estimate(model: dy.Model, rmap, recording, histories=None, *, jacobi_i
         jacobi_inv: `block_jacobi(model)` to reuse between runs of one model.
         n_enrich: directions of the enrichment beyond the basis (`enrichment`).
         calibration: factor on the transported error (default CALIBRATION).
+        start_step: the base step the reduced run started from, where its error and error rate are
+            zero (0; an adaptive run's switch to reduced order, whose state is exact there).
 
     Returns:
         (per_frame [F] percent, percent): the estimated relative error of each field frame and the
@@ -294,7 +304,7 @@ def error_estimate(model: dy.Model, rmap, recording, histories=None, *, jacobi_i
     residuals = residual_factors(model, rmap, recording.frame_forces)
     jacobi_inv = block_jacobi(model) if jacobi_inv is None else jacobi_inv
     psi = enrichment(model, rmap, residuals, jacobi_inv, n_enrich)
-    times = np.asarray(recording.field_steps, np.int64) * float(model.dt)
+    times = (np.asarray(recording.field_steps, np.int64) - int(start_step)) * float(model.dt)
     if psi.shape[1] == 0:  # no residual at all: the reduced run is the full one
         err = np.zeros(n_frames)
     else:
@@ -303,5 +313,4 @@ def error_estimate(model: dy.Model, rmap, recording, histories=None, *, jacobi_i
     unorm = np.linalg.norm(fields, axis=1)
     keep = unorm > 0
     per_frame = np.where(keep, 100.0 * scale * err / np.where(keep, unorm, 1.0), 0.0)
-    percent = float(np.sqrt(np.mean(per_frame[keep] ** 2))) if keep.any() else 0.0
-    return per_frame, percent
+    return per_frame, eq24_percent(per_frame, fields)
