@@ -6,6 +6,7 @@ import dataclasses
 import numpy as np
 
 from ..dem import cpm, dynamics as dy, loads as ld, model as md, specimen as sp
+from ..dem.energy import prescribed_slots
 from ..reduced import rom
 from .schema import ExperimentConfig
 from .sections import GroupConfig
@@ -34,9 +35,11 @@ class Setup:
         frame_forces: also the full-order force at the field frames (the error estimate of plain
         reduced runs)."""
         stride = self.config.output.field_stride if field_stride is None else field_stride
+        work = energy and self.model.rotations
         return dy.make_recorder(self.specimen.n_spheres, [self.probe], [self.driven] if groups is None else groups,
-                                field_stride=stride, energy=energy, sphere_damage=sphere_damage,
-                                work=energy and self.model.rotations, frame_forces=frame_forces)
+                                field_stride=stride, energy=energy, sphere_damage=sphere_damage, work=work,
+                                frame_forces=frame_forces,
+                                work_bonds=prescribed_slots(self.model, self.model.bonds) if work else None)
 
 
 def group_members(specimen: sp.Specimen, group: GroupConfig) -> np.ndarray:

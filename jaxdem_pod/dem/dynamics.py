@@ -266,7 +266,7 @@ def leapfrog_step(model: Model, cmap, recorder: Recorder, k: int, state: State, 
                               + jnp.sum(cpm.elastic_energy(const, model.contacts, contacts, out_c)))
         if recorder.work:
             rec.update(load_work=energy.load_work(model, out_b, out_c, vp_on, energy.ahead_velocity(model, state.n * model.dt,
-                                                  dt), dt), prescribed_kinetic_energy=ke_prescribed)
+                                                  dt), dt, recorder.work_bonds), prescribed_kinetic_energy=ke_prescribed)
     return State(q=q, qdot=qdot, bonds=bonds, contacts=contacts, n=state.n + k), rec
 
 

@@ -45,15 +45,26 @@ def ahead_velocity(model, t, dt):
     return (model.loads.displacement(t + lead + dt) - model.loads.displacement(t + lead - dt)) / (2 * dt)
 
 
-def load_work(model, out_b: sl.SlotOutputs, out_c: sl.SlotOutputs, v_on, v_ahead, dt) -> jnp.ndarray:
+def prescribed_slots(model, slots: sl.Slots) -> np.ndarray:
+    """Indices of the slots with a prescribed DOF (translation or rotation) at either sphere: the
+    only slots the prescribed motion does work on (host side)."""
+    n = model.n_spheres
+    held = ~np.asarray(model.free).reshape(-1, n, 3).all(axis=(0, 2))
+    return np.flatnonzero(held[np.asarray(slots.i)] | held[np.asarray(slots.j)])
+
+
+def load_work(model, out_b: sl.SlotOutputs, out_c: sl.SlotOutputs, v_on, v_ahead, dt, bonds=None) -> jnp.ndarray:
     """dW (J): the work the slots take from the prescribed motion in one step of dt (s), from the
     slot outputs (force +F on i, -F on j, its shear part A sigma_t; torques over the radii T_i / r_i,
     T_j / r_j with rotations), summed slot by slot; v_on, v_ahead [3N or 6N] (m/s): the prescribed velocity on the
-    step and one base step ahead (`ahead_velocity`; module docstring)."""
+    step and one base step ahead (`ahead_velocity`; module docstring). bonds: the bond slots to sum
+    over, `prescribed_slots` (the others take no work; on the uniaxial beam 3 % of the bonds), or
+    None: every bond. Contact slots are all summed (a candidate rebuild changes them)."""
     n = model.n_spheres
     von, vah = (jnp.where(model.free, 0.0, v) for v in (v_on, v_ahead))
     rows = jnp.concatenate([von[:3 * n].reshape(n, 3), vah[:3 * n].reshape(n, 3)], axis=1)
-    parts = [(model.bonds, out_b)] + ([(model.contacts, out_c)] if model.contacts.live else [])
+    bond_part = (model.bonds, out_b) if bonds is None else jax.tree.map(lambda a: a[bonds], (model.bonds, out_b))
+    parts = [bond_part] + ([(model.contacts, out_c)] if model.contacts.live else [])
     power = 0.0
     for s, out in parts:
         # The barrier keeps XLA from recomputing the law inside the gathers' fusions (without it the
@@ -64,8 +75,9 @@ def load_work(model, out_b: sl.SlotOutputs, out_c: sl.SlotOutputs, v_on, v_ahead
         power = power + jnp.sum((force - shear) * (a[:, :3] - b[:, :3]) + shear * (a[:, 3:] - b[:, 3:]))
     if model.rotations:
         spin = vah[3 * n:].reshape(n, 3)  # r omega (m/s), the rate of the generalised DOFs r theta
-        # Only a run that prescribes spins pays for the torques' gathers (loads.with_rotations holds them).
-        power = power + jax.lax.cond(jnp.any(spin != 0), lambda: _torque_power(parts, spin), lambda: 0.0)
+        # Unconditional: a lax.cond on prescribed spins made XLA materialise the torques for its
+        # operands and cost the rotating beam 14 ns per bond-step (with `bonds` the sum is over 3 %).
+        power = power + _torque_power(parts, spin)
     return -dt * power
 
 

@@ -21,7 +21,8 @@ class Recorder:
     at the same frames, each sphere's mean bond damage omega (for ParaView); slot_forces: also keep
     every step's force of every slot (bonds, then contacts; training data of hyper-reduction); work:
     with energy, also the work of the prescribed motion and the prescribed DOFs' kinetic energy
-    (`dem.energy`, the energy balance; off by default: it gathers the loads at every slot);
+    (`dem.energy`, the energy balance; off by default: it gathers the loads at every slot, or at
+    work_bonds only, the bond slots `energy.prescribed_slots` of the recorded model);
     frame_forces: also keep, at the field frames, the full-order internal force the step from
     that frame evaluates (the residual of a reduced run's trajectory, `reduced.estimate`)."""
 
@@ -33,11 +34,12 @@ class Recorder:
     slot_forces: bool = static_field(default=False)
     work: bool = static_field(default=False)
     frame_forces: bool = static_field(default=False)
+    work_bonds: jax.Array | None = None
 
 
 def make_recorder(n_spheres: int, probes=(), groups=(), field_stride: int = 10, energy: bool = True,
                   sphere_damage: bool = False, slot_forces: bool = False, work: bool = False,
-                  frame_forces: bool = False) -> Recorder:
+                  frame_forces: bool = False, work_bonds=None) -> Recorder:
     probes = np.asarray(probes, np.int64).reshape(-1)
     if probes.size and (probes.min() < 0 or probes.max() >= n_spheres):
         raise ValueError(f"probe: sphere index out of range 0..{n_spheres - 1} (got {probes.tolist()})")
@@ -54,7 +56,8 @@ def make_recorder(n_spheres: int, probes=(), groups=(), field_stride: int = 10, 
     return Recorder(probe_dofs=jnp.asarray(3 * probes[:, None] + np.arange(3)[None, :], jnp.int32),
                     groups=jnp.asarray(w), field_stride=int(field_stride), energy=energy,
                     sphere_damage=sphere_damage, slot_forces=slot_forces, work=work,
-                    frame_forces=frame_forces)
+                    frame_forces=frame_forces,
+                    work_bonds=None if work_bonds is None else jnp.asarray(work_bonds, jnp.int32))
 
 
 def frame_force(model, out_b, out_c, keep) -> jax.Array:
