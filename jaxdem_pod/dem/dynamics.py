@@ -227,7 +227,8 @@ def step_force(model: Model, cmap, state: State, k: int):
 
 def leapfrog_step(model: Model, cmap, recorder: Recorder, k: int, state: State, frame=False):
     """Advance one step of size k * model.dt; returns the new state and this step's records
-    (frame: the step starts a field frame, whose full-order force `recorder.frame_forces` keeps)."""
+    (frame, a Python bool: the step starts a field frame, whose full-order force
+    `recorder.frame_forces` keeps)."""
     dt = k * model.dt
     free = model.free
     fq, bonds, contacts, (out_b, out_c), (up, _, vp_on, ap) = step_force(model, cmap, state, k)
@@ -258,8 +259,8 @@ def leapfrog_step(model: Model, cmap, recorder: Recorder, k: int, state: State, 
         rec.update(_rotation_records(model, cmap, rows, on_step, vp_on))
     if recorder.slot_forces:
         rec["slot_forces"] = jnp.concatenate([sl.stack3(out_b.force), sl.stack3(out_c.force)])
-    if recorder.frame_forces:
-        rec["frame_force"] = frame_force(model, out_b, out_c, frame)
+    if recorder.frame_forces and frame:
+        rec["frame_force"] = frame_force(model, out_b, out_c)
     if recorder.energy:
         const = contact_constants(model)
         rec["bond_energy"] = (jnp.sum(cpm.elastic_energy(const, model.bonds, bonds, out_b))
@@ -292,7 +293,7 @@ def run_chunk(model: Model, cmap, recorder: Recorder, k: int, n_blocks: int, blo
         if recorder.sphere_damage:
             frame["sphere_damage"] = sphere_damage(model, s.bonds)
         if recorder.frame_forces:
-            s, recs, frame["frame_forces"] = block_with_frame_force(step, s, block, model.free.shape[0])
+            s, recs, frame["frame_forces"] = block_with_frame_force(step, s, block)
         else:
             s, recs = jax.lax.scan(lambda c, _: step(c), s, None, length=block)
         return s, (frame, recs)

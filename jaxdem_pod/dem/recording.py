@@ -60,24 +60,23 @@ def make_recorder(n_spheres: int, probes=(), groups=(), field_stride: int = 10, 
                     work_bonds=None if work_bonds is None else jnp.asarray(work_bonds, jnp.int32))
 
 
-def frame_force(model, out_b, out_c, keep) -> jax.Array:
+def frame_force(model, out_b, out_c) -> jax.Array:
     """The full-order internal force [3N] (N, zero on prescribed DOFs) of a step's slot law
-    outputs where `keep` (a traced bool) is set, else zeros: the scatter-add over every slot, which
-    a reduced map's step otherwise skips (`reduced.rom.SlotBasis`), runs at the field frames only."""
-    return jax.lax.cond(keep, lambda: jnp.where(model.free, asm.scatter_forces(model, out_b, out_c), 0.0),
-                        lambda: jnp.zeros(model.free.shape))
+    outputs: the scatter-add over every slot, which a reduced map's step otherwise skips
+    (`reduced.rom.SlotBasis`), at the field frames only."""
+    return jnp.where(model.free, asm.scatter_forces(model, out_b, out_c), 0.0)
 
 
-def block_with_frame_force(step, state, block: int, n_dofs: int):
-    """`block` steps of step(state, keep) -> (state, records) from `state`, keep set on the first
-    (the block's field frame): (state, per-step records, that step's records["frame_force"] [n_dofs])."""
-    def body(carry, i):
-        s, force = carry
-        s, rec = step(s, i == 0)
-        return (s, jnp.where(i == 0, rec.pop("frame_force"), force)), rec
-
-    (state, force), recs = jax.lax.scan(body, (state, jnp.zeros(n_dofs)), jnp.arange(block))
-    return state, recs, force
+def block_with_frame_force(step, state, block: int):
+    """`block` steps of step(state, frame) -> (state, records) from `state`, the first (the
+    block's field frame) with frame = True, whose records carry "frame_force": (state, per-step
+    records, that force [n_dofs]). The first step is peeled off the scan: a force kept through the
+    scan's carry behind a per-step `lax.cond` made XLA store every step's slot forces (+12 % on the
+    elastic beam's rom_m10 at k = 5, against +0-2 % now)."""
+    state, first = step(state, True)
+    force = first.pop("frame_force")
+    state, rest = jax.lax.scan(lambda s, _: step(s, False), state, None, length=block - 1)
+    return state, jax.tree.map(lambda a, b: jnp.concatenate([a[None], b]), first, rest), force
 
 
 @dataclasses.dataclass
