@@ -43,8 +43,10 @@ def test_indicator_follows_the_softening_with_rotations(cases):
 
 
 def test_cycles_follow_the_peak_with_rotations(cases):
-    """The cyclic run meets the peak targets; its L2 (0.118) misses 10 % on the final collapse,
-    which the full-order run itself reaches differently from slightly different states."""
+    """The cyclic run meets the peak targets; its L2 (0.140) misses 10 % on the final collapse,
+    which the full-order run itself reaches differently from slightly different states: with
+    the adaptive runs' start perturbed by 1e-14 to 1e-8 m the L2 is 0.034-0.106 and misses
+    in 1 of 13 (docs/rotations.md 9.5): this unperturbed run is an unlucky draw, bounded loosely."""
     attrs, rolling = cases["adaptive_T350"]
     assert abs(attrs["peak_stress_error"]) <= 0.02          # +0.08 % on main (+0.25 % on its branch)
     assert abs(attrs["strain_at_peak_error"]) <= 0.05       # -0.72 % (-0.75 %)
