@@ -269,9 +269,11 @@ def transported_error(model: dy.Model, rmap, psi, residuals: FrameResiduals, tim
 def eq24_percent(per_frame, fields) -> float:
     """sqrt of the mean square of per-frame relative errors per_frame [F] (%) over the frames whose
     displacement fields [F, ...] (m) are not zero: the paper's Eq. 24 RMSE of those values (%)."""
-    unorm = np.linalg.norm(np.asarray(fields).reshape(len(per_frame), -1), axis=1)
-    keep = unorm > 0
-    return float(np.sqrt(np.mean(np.asarray(per_frame)[keep] ** 2))) if keep.any() else 0.0
+    return _rms(per_frame, np.any(np.asarray(fields).reshape(len(per_frame), -1) != 0, axis=1))
+
+
+def _rms(per_frame, keep) -> float:
+    return float(np.sqrt(np.mean(np.asarray(per_frame)[keep] ** 2))) if np.any(keep) else 0.0
 
 
 def error_estimate(model: dy.Model, rmap, recording, histories=None, *, jacobi_inv=None, n_enrich: int = N_ENRICH,
@@ -313,4 +315,4 @@ def error_estimate(model: dy.Model, rmap, recording, histories=None, *, jacobi_i
     unorm = np.linalg.norm(fields, axis=1)
     keep = unorm > 0
     per_frame = np.where(keep, 100.0 * scale * err / np.where(keep, unorm, 1.0), 0.0)
-    return per_frame, eq24_percent(per_frame, fields)
+    return per_frame, _rms(per_frame, keep)
