@@ -67,11 +67,16 @@ __all__ = ["CALIBRATION", "N_ENRICH", "FrameResiduals", "error_estimate", "eq24_
 CALIBRATION = 2.0
 # Directions of the enrichment Psi beyond the basis.
 N_ENRICH = 20
+# Power iterations of the enrichment's range finder: 2 instead of pod's 3 saves two of the nine
+# passes over the frame forces; the estimate moved by 0.5 % at most (0.01-0.47 % on five shipped
+# cases; 1 iteration: up to 4 %).
+POWER_ITERATIONS = 2
 # Enrichment directions (unit vectors) whose squared M-norm after the projection off Phi falls below
 # this fraction of the largest DOF mass are dropped: they lay in span(Phi) (a basis of every free DOF).
 RANK_TOL = 1e-8
-# Columns per compiled stiffness evaluation (shapes padded to this: one compiled shape per model).
-COLUMN_CHUNK = 32
+# Columns per compiled stiffness evaluation (shapes padded to this: one compiled shape per model;
+# the columns run one after the other inside, so a smaller chunk wastes less on padding).
+COLUMN_CHUNK = 16
 
 
 def _greedy_colouring(n: int, i: np.ndarray, j: np.ndarray) -> np.ndarray:
@@ -154,7 +159,9 @@ def residual_factors(model: dy.Model, rmap, forces) -> FrameResiduals:
     """The residuals r_j = (I - M Phi M_q^-1 Phi^T) f_j on the free DOFs of full-order forces
     forces [F, 3N] (N), as factors (`FrameResiduals`)."""
     free = np.asarray(model.free)
-    f = np.where(free, np.asarray(forces), 0.0)
+    f = np.asarray(forces)
+    if np.any(f[:, ~free]):  # the recorder's frame forces are zero there already: no copy then
+        f = np.where(free, f, 0.0)
     phi = np.asarray(rmap.basis)
     mass_basis = np.where(free[:, None], np.asarray(model.dof_masses())[:, None] * phi, 0.0)
     return FrameResiduals(forces=f, coeffs=(f @ phi) @ np.asarray(rmap.mass_inv).T, mass_basis=mass_basis)
@@ -197,9 +204,9 @@ def _stiffness_columns(model, columns, histories):
     n = columns.shape[0]
     padded = np.zeros((-(-n // COLUMN_CHUNK) * COLUMN_CHUNK, columns.shape[1]))
     padded[:n] = columns
-    out = [np.asarray(_stiffness_chunk(model, histories, jnp.asarray(padded[i: i + COLUMN_CHUNK])))
-           for i in range(0, padded.shape[0], COLUMN_CHUNK)]
-    return np.concatenate(out)[:n]
+    out = [_stiffness_chunk(model, histories, jnp.asarray(padded[i: i + COLUMN_CHUNK]))
+           for i in range(0, padded.shape[0], COLUMN_CHUNK)]  # all dispatched before the first wait
+    return np.concatenate([np.asarray(o) for o in out])[:n]
 
 
 def _blocks_times(blocks, z):
@@ -217,7 +224,8 @@ def enrichment(model: dy.Model, rmap, residuals: FrameResiduals, jacobi_inv, n: 
     # X = D^-1 R^T by its products only (X w = D^-1 (R^T w), X^T y = R (D^-T y)): neither R nor X is
     # formed, and only the n leading directions are found (a fraction of the [F, F] Gram matrix).
     u, s = pod.randomized_svd(lambda w: _blocks_times(d_inv, residuals.rmatmul(w)),
-                              lambda y: residuals @ _blocks_times(d_inv_t, y), (n_dofs, n_frames), n, seed=0)
+                              lambda y: residuals @ _blocks_times(d_inv_t, y), (n_dofs, n_frames), n, seed=0,
+                              power_iterations=POWER_ITERATIONS)
     if s.size == 0 or s[0] <= 0.0:
         return np.zeros((n_dofs, 0))
     # Singular values below 1e-6 of the largest are round-off.

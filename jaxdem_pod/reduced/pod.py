@@ -80,16 +80,16 @@ def thin_svd(x: np.ndarray, method: str, rank: int | None, seed: int):
     raise ValueError(f"svd method: must be one of auto, svd, snapshots, randomized (got {method!r})")
 
 
-def randomized_svd(apply, apply_t, shape: tuple[int, int], rank: int, seed: int):
+def randomized_svd(apply, apply_t, shape: tuple[int, int], rank: int, seed: int, power_iterations: int = 3):
     """(U, s): the leading `rank` left singular vectors and singular values of a matrix x of shape
     (n, f) known only by its products apply(w) = x w (w [f, p]) and apply_t(y) = x^T y (y [n, p]):
-    a range finder with 10 extra columns and three power iterations (Halko et al. 2011), so x is
-    never formed (the error estimate's x = D^-1 R^T, `reduced.estimate`)."""
+    a range finder with 10 extra columns and `power_iterations` power iterations (Halko et al.
+    2011), so x is never formed (the error estimate's x = D^-1 R^T, `reduced.estimate`)."""
     n, f = shape
     r = min(rank, n, f)
     p = min(r + 10, n, f)
     y = apply(np.random.default_rng(seed).standard_normal((f, p)))
-    for _ in range(3):
+    for _ in range(power_iterations):
         y = apply(apply_t(np.linalg.qr(y)[0]))
     q = np.linalg.qr(y)[0]
     ub, s, _ = np.linalg.svd(apply_t(q).T, full_matrices=False)
