@@ -210,6 +210,14 @@ class CpmLaw:
             eps_n_pl = jnp.where(capped, eps_n_pl + (sigma_n - sigma_soft) / E, eps_n_pl)
             sigma_n = jnp.where(capped, sigma_soft, sigma_n)
 
+        if not self.permanent:
+            # Removal needs neither eps_t nor the return, so it comes first, and the return reads the
+            # kept (stored) eps_t: XLA:CPU recomputed the unmasked one inside each fusion that read it
+            # (|trial|, the return, the masks). Same values on every kept slot; a slot removed in this
+            # step reports sigma_t from eps_t = 0 (its force and torque are zero either way).
+            removed = h.active & (eps_n > 0) & (~h.cohesive | (omega > opts.omega_threshold))
+            active = h.active & ~removed
+            eps_t = tuple(jnp.where(active, c, 0.0) for c in eps_t)
         # Mohr-Coulomb return with damaged cohesion; the plastic increment uses the scaled stress (11.12).
         trial = tuple(G * (eps_t[c] - h.eps_t_pl[c]) for c in range(3))
         y = jnp.maximum(0.0, const.cohesion * (1.0 - omega) - sigma_n * const.tan_phi)
@@ -229,18 +237,15 @@ class CpmLaw:
             none = jnp.zeros_like(h.active)
             return sl.SlotOutputs(force=force, eps_n=eps_n, sigma_n=sigma_n, sigma_t=sigma_t, omega=omega,
                                active=h.active, removed=none, created=none, torque=torque), new
-        removed = h.active & (eps_n > 0) & (~h.cohesive | (omega > opts.omega_threshold))
-        active = h.active & ~removed
         keep = lambda a, empty: jnp.where(active, a, empty)  # noqa: E731
         keep3 = lambda a, empty: tuple(keep(c, empty) for c in a)  # noqa: E731
         new = sl.SlotHistory(active=active, cohesive=keep(new.cohesive, False), l0=keep(l0, 1.0), w0=keep3(new.w0, 0.0),
-                          n_prev=keep3(n, 0.0), eps_t=keep3(eps_t, 0.0), eps_t_pl=keep3(eps_t_pl, 0.0),
+                          n_prev=keep3(n, 0.0), eps_t=eps_t, eps_t_pl=keep3(eps_t_pl, 0.0),
                           kappa=keep(kappa, 0.0), eps_n_pl=keep(eps_n_pl, 0.0))
-        # A kept slot's force and torque from its kept history (eps_t, n): the same values, but XLA:CPU
-        # then reads the stored history instead of recomputing the whole shear strain inside each
-        # column of the scatter's operand (without this the general law cost 1.7x more with rotations, 1.1x without).
-        kept = tuple(k * (G * (new.eps_t[c] - h.eps_t_pl[c])) for c in range(3))
-        force, torque = slot_force(slots, new.n_prev, sigma_n, kept, d, spin)
+        # The force and torque from the kept normal (and sigma_t from the kept eps_t): XLA:CPU then reads
+        # stored values instead of recomputing the shear strain inside each column of the scatter's
+        # operand (without this the general law cost 1.7x more with rotations, 1.1x without).
+        force, torque = slot_force(slots, new.n_prev, sigma_n, sigma_t, d, spin)
         out = sl.SlotOutputs(force=keep3(force, 0.0), eps_n=eps_n, sigma_n=sigma_n, sigma_t=sigma_t, omega=omega,
                           active=active, removed=removed, created=created,
                           torque=None if torque is None else tuple(keep3(t, 0.0) for t in torque))
