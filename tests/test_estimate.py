@@ -111,8 +111,9 @@ def test_frame_forces_are_the_force_the_step_integrates(case):
 
 @pytest.mark.slow
 @pytest.mark.xfail(strict=True, reason="the error-transport estimate misses the truncation's growth on this damaging "
-                   "block: 3 modes read 5.2 % against a true 14.2 %, 10 modes 7.4 % against 8.6 % (k = 1; "
-                   "n_enrich 10-80 changes it little), docs/rom-accuracy.md")
+                   "block: 3 modes read 5.2 % against a true 14.2 %, 10 modes 7.4 % against 8.6 % (k = 1, "
+                   "before the calibration factor 2, which leaves the ratio; n_enrich 10-80 changes it little), "
+                   "docs/rom-accuracy.md")
 def test_estimate_grows_when_modes_are_removed(case):
     model, basis = case["model"], case["basis"]
     values = {}
