@@ -53,5 +53,5 @@ def hyper_estimated_error(plain, recording: dy.Recording) -> tuple[np.ndarray, d
     deviation[ia] = np.linalg.norm(fields[ia] - plain_fields[ib], axis=1)
     deviation = np.where(keep, 100.0 * deviation / np.where(keep, unorm, 1.0), 0.0)
     per_frame = np.where(keep, np.hypot(plain_est, deviation), 0.0)
-    percent = float(np.sqrt(np.mean(per_frame[keep] ** 2))) if keep.any() else 0.0
-    return per_frame, {"error_estimate_percent": percent, "error_estimate_time_s": time.perf_counter() - t0}
+    return per_frame, {"error_estimate_percent": estimate.eq24_percent(per_frame, fields),
+                       "error_estimate_time_s": time.perf_counter() - t0}

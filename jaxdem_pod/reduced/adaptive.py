@@ -128,7 +128,6 @@ class _Runner:
         self.jacobi = estimate_error
         self.estimates: list[tuple[np.ndarray, np.ndarray]] = []  # (field steps, % per frame) per stretch
         self._stretch_recs: list[dy.Recording] = []
-        self._stretch_start = 0
         self.rolling_tolerance = rolling_tolerance
         self.rolling: list[tuple[int, float]] = []
         self.lifting, self.hyper = lifting, hyper_reduction
@@ -175,8 +174,9 @@ class _Runner:
         jacobi_inv = self.jacobi()
         t1 = time.perf_counter()
         rec = dy.Recording.concatenate(self._stretch_recs)
+        # The stretch's first frame is its switch, where the reduced state is exact.
         per_frame, _ = estimate.error_estimate(self.model, self.rmap, rec, (self.state.bonds, self.state.contacts),
-                                               jacobi_inv=jacobi_inv, start_step=self._stretch_start)
+                                               jacobi_inv=jacobi_inv, start_step=int(rec.field_steps[0]))
         self.estimates.append((rec.field_steps, per_frame))
         self._stretch_recs = []
         self.timings["error_estimate_setup_time_s"] += t1 - t0
@@ -232,7 +232,6 @@ class _Runner:
         self.bases.append(basis)
         u_switch, _, _ = dy.force_inputs(self.model, dy.full_map(self.model), self.state)
         self.rmap, self.state, sw = enter_reduced(self.model, basis, self.state, self.lifting)
-        self._stretch_start = self.step
         self.reduced_bases.append(np.asarray(self.rmap.basis))
         self.switches.append(sw)
         self.k = 1
