@@ -57,6 +57,18 @@ def test_modal_response_is_exact_for_piecewise_linear_forcing():
     np.testing.assert_allclose(y, exact, rtol=1e-9, atol=1e-12 * np.abs(exact).max())
 
 
+def test_modal_response_same_on_even_and_uneven_frames():
+    """The even frames' two-step recurrence and the interval-by-interval update give the same exact
+    ramp response y = b (t - sin(w t) / w) / w^2, with frames at t = 0 (at rest) in front."""
+    w, b = np.array([2.0e4, 3.1e5, 50.0]), np.array([1e6, -3e5, 2e4])
+    even = np.concatenate([[0.0, 0.0], np.arange(1, 701) * 6.5e-6])
+    uneven = np.sort(np.concatenate([even, [1.3e-5 + 2e-7, 2.6e-3 - 1e-7]]))
+    for times in (even, uneven):
+        y = est.modal_response(w, b * times[:, None], times)
+        exact = b * (times[:, None] - np.sin(w * times[:, None]) / w) / w ** 2
+        np.testing.assert_allclose(y, exact, rtol=1e-9, atol=1e-12 * np.abs(exact).max())
+
+
 def test_transport_of_a_resonant_residual_grows_linearly():
     """One mode forced at its own frequency grows as t / (2 w) (the resonant amplification a static
     compliance misses): h = sin(w t) gives y = (sin(w t) - w t cos(w t)) / (2 w^2)."""

@@ -6,6 +6,7 @@ from pathlib import Path
 
 import h5py
 import numpy as np
+import pytest
 
 from jaxdem_pod.app import cli
 
@@ -51,6 +52,10 @@ def test_beam_smoke_run_schema_and_info(tmp_path, capsys):
         assert rom["error_estimate"].shape == (5,) and rom["error_estimate"].attrs["units"] == "%"
         assert a["error_estimate_percent"] > 0 and a["error_estimate_time_s"] > 0
         assert a["error_estimate_setup_time_s"] > 0  # the model's first estimate: block Jacobi and compilation
+        # The HF ratio splits at the basis' highest frequency into the resolved band and the noise above.
+        assert 0 < a["hf_power_floor"] < 1 and a["hf_band_ratio"] >= 0 and a["hf_noise_ratio"] >= 0
+        assert a["hf_power_ratio"] == pytest.approx(a["hf_power_floor"] * a["hf_band_ratio"]
+                                                    + (1 - a["hf_power_floor"]) * a["hf_noise_ratio"], rel=1e-9)
         assert rom["modes"].shape == (3 * n_spheres, 5) and rom["pod_values"].shape[0] >= 5
         k = rom.attrs["k"]
         assert rom["dt"][()] == k * 7.545e-7 and rom["time"].shape == (50 // k,)

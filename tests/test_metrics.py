@@ -66,6 +66,27 @@ def test_high_frequency_ratio():
         metrics.high_frequency_ratio(fast, np.zeros_like(T), DT, 10e3)
 
 
+def test_band_power_upper_edge_is_included():
+    fast = 2.0 * np.sin(2 * np.pi * 20e3 * T)
+    assert metrics.band_power(fast, DT, 10e3, 20e3) == pytest.approx(1000 * 4 / 2, rel=1e-10)
+    assert metrics.band_power(fast, DT, 10e3, 19e3) < 1e-20
+
+
+def test_high_frequency_split_separates_resolved_modes_from_noise():
+    slow, mode, noise = (np.sin(2 * np.pi * f * T) for f in (1e3, 20e3, 100e3))
+    full = slow + mode + 3.0 * noise  # mode power 1, noise power 9 (per unit n / 2)
+    reduced = slow + 2.0 * mode + 0.3 * noise
+    split = metrics.high_frequency_split(reduced, full, DT, 10e3, 50e3)
+    assert split["hf_power_floor"] == pytest.approx(1 / 10)
+    assert split["hf_band_ratio"] == pytest.approx(4.0)
+    assert split["hf_noise_ratio"] == pytest.approx(0.01)
+    # The ratio is the floor times the band ratio plus the rest times the noise ratio.
+    ratio = metrics.high_frequency_ratio(reduced, full, DT, 10e3)
+    assert ratio == pytest.approx(0.1 * 4.0 + 0.9 * 0.01)
+    with pytest.raises(ValueError):
+        metrics.high_frequency_split(reduced, np.zeros_like(T), DT, 10e3, 50e3)
+
+
 def test_peak_stress_keeps_sign():
     strain = np.linspace(0, -2e-3, 5)
     stress = np.array([0.0, -10e6, -25e6, 5e6, -1e6])

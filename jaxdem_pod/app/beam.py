@@ -146,8 +146,12 @@ def run_reduced(ctx: Context, name: str, setup, basis: pod.Basis, full, offline_
         attrs["peak_uz_ratio"] = float(np.abs(uz_rom).max() / np.abs(uz_full).max())
         # Compare accelerations on the reduced run's time grid (every k-th full step).
         az_full = full.probe_acceleration[::k, 2][: recording.steps.shape[0]]
-        attrs["hf_power_ratio"] = metrics.high_frequency_ratio(recording.probe_acceleration[:, 0, 2], az_full,
-                                                               k * model.dt, HF_CUTOFF)
+        az_rom = recording.probe_acceleration[:, 0, 2]
+        attrs["hf_power_ratio"] = metrics.high_frequency_ratio(az_rom, az_full, k * model.dt, HF_CUTOFF)
+        # Above 10 kHz the full run has resolved vibration modes below the basis' highest frequency
+        # as well as noise above it: the split says which part of the ratio a faithful run must keep.
+        attrs.update(metrics.high_frequency_split(az_rom, az_full, k * model.dt, HF_CUTOFF,
+                                                  step.omega_max / (2 * np.pi)))
         if PAPER_RMSE.get(basis.n_modes) is not None:
             attrs["paper_rmse_percent"] = PAPER_RMSE[basis.n_modes]
     return case_result(recording, timings, modes=basis.modes, pod_values=basis.values, dt=k * model.dt, attrs=attrs,
@@ -193,14 +197,16 @@ def _report(ctx: Context, setup, basis: pod.Basis, full, results) -> str:
                                 ) if basis is not None else "(no damped snapshot run in this invocation)"
     extra = [[n, r.attrs.get("k"), *(r.attrs.get(a) for a in metrics.REDUCED_ERRORS), r.attrs.get("error_estimate_percent"),
               r.attrs.get("peak_uz_ratio"),
-              r.attrs.get("hf_power_ratio"), r.wall_time_s, r.attrs.get("offline_time_s"), *metrics.speed_ups(full, r)]
+              r.attrs.get("hf_power_ratio"), r.attrs.get("hf_power_floor"), r.attrs.get("hf_noise_ratio"), r.wall_time_s, r.attrs.get("offline_time_s"), *metrics.speed_ups(full, r)]
              for n, r in results.items()]
     table2 = report.markdown_table(["modes", "RMSE % (ours)", "lower bound % (best m-mode basis)",
                                     "projection % (this basis)", "global error %", "RMSE % (paper)",
                                     "k = dt_r/dt", "dt_crit/dt", "wall s"], rows)
     table_x = report.markdown_table(["case", "k", "RMSE %", "lower bound %", "projection %", "global %",
                                      "estimated RMSE % (from the reduced run alone: docs/rom-accuracy.md)",
-                                     "peak |u_z| ratio", "power > 10 kHz ratio", "wall s", "offline s",
+                                     "peak |u_z| ratio", "power > 10 kHz ratio",
+                                     "its floor (full run's share below f_max)", "power > f_max ratio", "wall s",
+                                     "offline s",
                                      "speed-up vs full (online)", "speed-up vs full (end to end)"], extra)
     sections = [("Table 2: RMSE vs number of modes (Eq. 24, fields every output.field_stride steps). The lower "
                  "bound is the Eq. 24 error of the best m-dimensional basis for the full undamped run itself "

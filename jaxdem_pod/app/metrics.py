@@ -180,8 +180,8 @@ def relative_l2(a, b) -> float:
     return float(np.linalg.norm(a - b) / norm_b)
 
 
-def band_power(signal, dt: float, f_min: float) -> float:
-    """Power of a 1-D signal at frequencies strictly above ``f_min``.
+def band_power(signal, dt: float, f_min: float, f_max: float = np.inf) -> float:
+    """Power of a 1-D signal at frequencies strictly above ``f_min`` and up to ``f_max``.
 
     The sum of |FFT|^2 over the one-sided spectrum (numpy's rfft, no window, mean kept),
     scaled by Parseval so that the whole spectrum gives sum_n x_n^2: bins other than DC and
@@ -190,7 +190,8 @@ def band_power(signal, dt: float, f_min: float) -> float:
     Args:
         signal: samples x_n, [n].
         dt: sample spacing, s.
-        f_min: lower edge of the band, Hz.
+        f_min: lower edge of the band (excluded), Hz.
+        f_max: upper edge of the band (included), Hz; default: the whole spectrum above f_min.
     """
     x = np.asarray(signal, dtype=float)
     if x.ndim != 1:
@@ -201,7 +202,7 @@ def band_power(signal, dt: float, f_min: float) -> float:
     weight[0] = 1.0
     if x.size % 2 == 0:
         weight[-1] = 1.0
-    band = freq > f_min
+    band = (freq > f_min) & (freq <= f_max)
     return float(np.sum(weight[band] * spectrum[band]) / x.size)
 
 
@@ -212,6 +213,27 @@ def high_frequency_ratio(sig_a, sig_b, dt: float, f_min: float) -> float:
     if power_b == 0:
         raise ValueError(f"sig_b has no power above {f_min} Hz")
     return band_power(sig_a, dt, f_min) / power_b
+
+
+def high_frequency_split(sig_a, sig_b, dt: float, f_min: float, f_split: float) -> dict:
+    """Where the high-frequency ratio of a (a reduced run) against b (the full undamped run) comes
+    from, with the band above ``f_min`` split at ``f_split`` (Hz; the reduced model's highest
+    frequency, above which its basis carries no linear vibration):
+
+    - ``hf_power_floor``: b's power in (f_min, f_split] over its power above f_min: the ratio of a
+      run that follows b in that band and has nothing above it, so the least a faithful run reads;
+    - ``hf_band_ratio``: a's power in (f_min, f_split] over b's there (1: the resolved modes kept);
+    - ``hf_noise_ratio``: a's power above f_split over b's there (the noise the basis removes).
+    """
+    out = {}
+    above_a, above_b = band_power(sig_a, dt, f_split), band_power(sig_b, dt, f_split)
+    band_a, band_b = band_power(sig_a, dt, f_min, f_split), band_power(sig_b, dt, f_min, f_split)
+    if band_b + above_b == 0:
+        raise ValueError(f"sig_b has no power above {f_min} Hz")
+    out["hf_power_floor"] = band_b / (band_b + above_b)
+    out["hf_band_ratio"] = band_a / band_b if band_b > 0 else float("nan")
+    out["hf_noise_ratio"] = above_a / above_b if above_b > 0 else float("nan")
+    return out
 
 
 def peak_stress(stress, strain) -> tuple[float, float]:

@@ -52,6 +52,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import scipy.linalg
+import scipy.signal
 
 from ..dem import dynamics as dy
 from . import pod, rom
@@ -155,6 +156,12 @@ class FrameResiduals:
         return self.forces - self.coeffs @ self.mass_basis.T
 
 
+def _host_basis(rmap) -> np.ndarray:
+    """Phi [3N, m] on the host, transposed by numpy: `rmap.basis` is an eager jax transpose, which
+    compiles once per shape (50-100 ms, more than the rest of a 10-mode estimate's products)."""
+    return np.asarray(rmap.basis_t).T
+
+
 def residual_factors(model: dy.Model, rmap, forces) -> FrameResiduals:
     """The residuals r_j = (I - M Phi M_q^-1 Phi^T) f_j on the free DOFs of full-order forces
     forces [F, 3N] (N), as factors (`FrameResiduals`)."""
@@ -162,7 +169,7 @@ def residual_factors(model: dy.Model, rmap, forces) -> FrameResiduals:
     f = np.asarray(forces)
     if np.any(f[:, ~free]):  # the recorder's frame forces are zero there already: no copy then
         f = np.where(free, f, 0.0)
-    phi = np.asarray(rmap.basis)
+    phi = _host_basis(rmap)
     mass_basis = np.where(free[:, None], np.asarray(model.dof_masses())[:, None] * phi, 0.0)
     return FrameResiduals(forces=f, coeffs=(f @ phi) @ np.asarray(rmap.mass_inv).T, mass_basis=mass_basis)
 
@@ -230,31 +237,73 @@ def enrichment(model: dy.Model, rmap, residuals: FrameResiduals, jacobi_inv, n: 
         return np.zeros((n_dofs, 0))
     # Singular values below 1e-6 of the largest are round-off.
     u = u[:, : min(n, int(np.sum(s > 1e-6 * s[0])))]
-    phi, m = np.asarray(rmap.basis), np.asarray(model.dof_masses())
+    phi, m = _host_basis(rmap), np.asarray(model.dof_masses())
     u = u - phi @ (np.asarray(rmap.mass_inv) @ (phi.T @ (m[:, None] * u)))
     w, v = np.linalg.eigh(u.T @ (m[:, None] * u))  # M-orthonormalise, dropping what lay in span(Phi)
     keep = w > RANK_TOL * m.max()  # the columns had unit Euclidean norm, so M-norm^2 <= max mass
     return u @ (v[:, keep] / np.sqrt(w[keep]))
 
 
+def _interval(omega, w2, y, v, h_prev, h, tau):
+    """(y, v) after an interval of length tau (s) from (y, v) under h linear from h_prev to h:
+    y = (a + b s) / w^2 + C cos(w s) + D sin(w s), s the time since the interval began."""
+    a, b = h_prev, (h - h_prev) / tau
+    c0, d0 = y - a / w2, (v - b / w2) / omega
+    cos, sin = np.cos(omega * tau), np.sin(omega * tau)
+    return (a + b * tau) / w2 + c0 * cos + d0 * sin, b / w2 + omega * (d0 * cos - c0 * sin)
+
+
+def _two_step_weights(omega, tau):
+    """(alpha, gamma) [n] of the exact two-step relation of y'' + w^2 y = h over equal intervals tau
+    with h linear on each: y_j - 2 cos(w tau) y_{j-1} + y_{j-2} = alpha (h_j + h_{j-2}) + gamma h_{j-1},
+    alpha = (1 - sin(th) / th) / w^2, gamma = 2 (sin(th) / th - cos(th)) / w^2, th = w tau (the
+    second difference of the Green's function sin(w t) / w is a kernel symmetric about tau, so the
+    relation holds for any h linear between the samples). Series for small th, where both lose digits."""
+    th = omega * tau
+    small = th < 1e-2
+    th_c, w2_c = np.where(small, 1.0, th), np.where(small, 1.0, omega ** 2)  # where the closed form is used
+    sinc, th2 = np.sin(th_c) / th_c, th ** 2
+    alpha = np.where(small, tau ** 2 * (1 / 6 - th2 / 120 + th2 ** 2 / 5040), (1 - sinc) / w2_c)
+    gamma = np.where(small, 2 * tau ** 2 * (1 / 3 - th2 / 30 + th2 ** 2 / 840), 2 * (sinc - np.cos(th_c)) / w2_c)
+    return alpha, gamma
+
+
 def modal_response(omega, forcing, times) -> np.ndarray:
     """y [F, n]: the exact response of y_i'' + omega_i^2 y_i = h_i(t) (omega [n] rad/s > 0) from rest
-    at t = 0, h linear in time between its values forcing [F, n] at times [F] (s, increasing, > 0)
-    and from 0 at t = 0 (the run starts at rest) to forcing[0]."""
+    at t = 0, h linear in time between its values forcing [F, n] at times [F] (s, increasing, >= 0)
+    and from 0 at t = 0 (the run starts at rest) to forcing[0].
+
+    Interval by interval up to the second frame after t = 0; from there, where the frames are
+    evenly spaced (field frames are), the same exact solution as the two-step recurrence of
+    `_two_step_weights`, run per mode by scipy.signal.lfilter (a Python loop over 600-1000 frames
+    was a tenth of the estimate)."""
     omega = np.maximum(np.asarray(omega, float), 1e-300)
     w2 = omega ** 2
+    times, forcing = np.asarray(times, float), np.asarray(forcing, float)
+    n_frames = times.size
+    out = np.zeros((n_frames, omega.size))
     y, v = np.zeros_like(omega), np.zeros_like(omega)
-    out = np.zeros((len(times), omega.size))
     t_prev, h_prev = 0.0, np.zeros_like(omega)
-    for j, (t, h) in enumerate(zip(np.asarray(times, float), np.asarray(forcing, float))):
-        tau = t - t_prev
-        if tau > 0:  # y = (a + b s) / w^2 + C cos(w s) + D sin(w s) on the interval, s = time since t_prev
-            a, b = h_prev, (h - h_prev) / tau
-            c0, d0 = y - a / w2, (v - b / w2) / omega
-            cos, sin = np.cos(omega * tau), np.sin(omega * tau)
-            y, v = (a + b * tau) / w2 + c0 * cos + d0 * sin, b / w2 + omega * (d0 * cos - c0 * sin)
+    steps = np.diff(times)
+    first = int(np.searchsorted(times, 0.0, side="right"))  # frames at t = 0 stay at rest
+    loop_to = n_frames
+    # The recurrence from frame first + 2 on needs equal intervals between the frames from `first` on.
+    if n_frames - first > 2 and np.allclose(steps[first:], steps[first], rtol=1e-9, atol=0.0):
+        loop_to = first + 2
+    for j in range(loop_to):
+        t, h = times[j], forcing[j]
+        if t > t_prev:
+            y, v = _interval(omega, w2, y, v, h_prev, h, t - t_prev)
         out[j] = y
         t_prev, h_prev = t, h
+    if loop_to < n_frames:
+        alpha, gamma = _two_step_weights(omega, steps[loop_to - 1])
+        rhs = alpha * (forcing[loop_to:] + forcing[loop_to - 2: -2]) + gamma * forcing[loop_to - 1: -1]
+        cos2 = 2.0 * np.cos(omega * steps[loop_to - 1])
+        y0, y1 = out[loop_to - 2], out[loop_to - 1]
+        for i in range(omega.size):
+            out[loop_to:, i] = scipy.signal.lfilter([1.0], [1.0, -cos2[i], 1.0], rhs[:, i],
+                                                    zi=[cos2[i] * y1[i] - y0[i], -y1[i]])[0]
     return out
 
 
@@ -263,11 +312,13 @@ def transported_error(model: dy.Model, rmap, psi, residuals: FrameResiduals, tim
     W = [Phi, psi], K the stiffness of `_rest_stiffness` with the given (bond, contact) histories,
     r the residuals (`FrameResiduals`) at those times, linear in time in between. With rotations the
     equation runs on all 6N DOFs and |e| is that of the displacements (the 3N rows Eq. 24 measures)."""
-    w = np.concatenate([np.asarray(rmap.basis), np.asarray(psi)], axis=1)
+    w = np.concatenate([_host_basis(rmap), np.asarray(psi)], axis=1)
     kw = _stiffness_columns(model, w.T, histories) @ w
     mw = w.T @ (np.asarray(model.dof_masses())[:, None] * w)
     w2, v = scipy.linalg.eigh(0.5 * (kw + kw.T), mw)  # v^T mw v = I
-    forcing = residuals @ (w @ v)
+    # R Phi = F Phi - C (Phi^T M Phi) = 0: the Galerkin residual has no component along the basis,
+    # so the forcing needs the products with Psi only (m fewer columns in this pass over F).
+    forcing = (residuals @ np.asarray(psi)) @ v[-psi.shape[1]:]
     y = modal_response(np.sqrt(np.maximum(w2, 0.0)), forcing, times)
     wu = w[: 3 * model.n_spheres]
     gram = v.T @ (wu.T @ wu) @ v  # |W_u v y|^2 = y^T gram y
