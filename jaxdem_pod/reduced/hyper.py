@@ -340,10 +340,11 @@ def sub_model(model: dy.Model, rmap: ReducedMap, sampling: Sampling, keep_sphere
                     bonds_kept=bonds_keep, contacts_kept=cont_keep)
 
 
-def full_fields(model: dy.Model, rmap: ReducedMap, sub: SubModel, recording: dy.Recording) -> np.ndarray:
+def full_fields(model: dy.Model, rmap: ReducedMap, sub: SubModel, recording: dy.Recording, q=None) -> np.ndarray:
     """Full-model displacement fields [F, 3N] (m) of a hyper-reduced run: u_f = u_ref + Phi q on the
-    free DOFs (q recovered from the sub-model's fields), the loads on the prescribed ones."""
-    q = sub.coordinates(recording.fields)
+    free DOFs (q [F, m] recovered from the sub-model's fields unless given), the loads on the
+    prescribed ones."""
+    q = sub.coordinates(recording.fields) if q is None else np.asarray(q)
     u = np.asarray(rmap.u_ref)[None, :] + q @ np.asarray(rmap.basis).T
     t = recording.field_steps * float(model.dt)
     up = np.asarray(jax.vmap(model.loads.displacement)(jnp.asarray(t)))
