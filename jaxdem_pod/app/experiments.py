@@ -177,10 +177,12 @@ class Context:
     # -- simulations
 
     def simulate(self, case: str, model: dy.Model, cmap, state: dy.State, n_steps: int, recorder: dy.Recorder,
-                 *, k: int = 1, contacts=None, label: str | None = None):
+                 *, k: int = 1, contacts=None, label: str | None = None, chunk_factor: int = 1):
         """`dy.simulate` with a progress bar, a kinetic-energy guard, and checkpoints that a later
-        `--resume` continues from (bit-identically: the chunk schedule is the same)."""
-        chunk = self.config.time.chunk
+        `--resume` continues from (bit-identically: the chunk schedule is the same). Chunks are
+        `time.chunk` steps, times chunk_factor for runs whose steps are that much cheaper (each
+        chunk costs a few ms of host round trip, which a full-order chunk does not notice)."""
+        chunk = self.config.time.chunk * int(chunk_factor)
         parts: list[dy.Recording] = []
         done = 0
         ckpt = io.load_checkpoint(self.writer, case)

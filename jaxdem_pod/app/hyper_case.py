@@ -17,6 +17,12 @@ from .build import reduced_step
 from .experiments import Context, case_result
 
 
+# A hyper-reduced step costs 1/20-1/50 of a full one, so its chunks are this many times longer: a
+# chunk of 200 steps took 6 ms, half of it the host round trip between chunks (NOTES.md, issue 17),
+# and the checks and checkpoints still come far more often in wall time than the full run's.
+HYPER_CHUNK_FACTOR = 10
+
+
 def run_hyper_reduced(ctx: Context, name: str, model: dy.Model, probe: int, recorder: Callable[[int], dy.Recorder],
                       basis: pod.Basis, full=None, plain=None, *, n_steps: int, field_stride: int,
                       training_steps: int, k: int | None = None, offline_s: float = 0.0
@@ -52,7 +58,7 @@ def run_hyper_reduced(ctx: Context, name: str, model: dy.Model, probe: int, reco
     sub = hyper.sub_model(model, rmap, sampling, [probe])
     n_int = n_steps // k
     _, rec, timings = ctx.simulate(name, sub.model, sub.cmap, dy.initial_state(sub.model, sub.cmap), n_int,
-                                   sub.recorder(recorder(field_stride // k)), k=k)
+                                   sub.recorder(recorder(field_stride // k)), k=k, chunk_factor=HYPER_CHUNK_FACTOR)
     q = sub.coordinates(rec.fields)
     rec = dy.Recording(**{**rec.__dict__, "fields": hyper.full_fields(model, rmap, sub, rec, q=q), "sphere_damage": None})
     attrs = {"kind": "hyper_reduced", "n_modes": basis.n_modes, "k": k, "dt_critical_s": dt_crit,

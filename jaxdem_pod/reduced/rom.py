@@ -35,10 +35,12 @@ from .pod import Basis
 
 @pytree_dataclass
 class SlotBasis:
-    """One slot set's share of a reduced map: diff [m, 3, S] = Phi_j - Phi_i (the basis rows of
-    sphere j minus those of sphere i, per axis); ref [3, S] (m) the same difference of u_ref on the
-    free DOFs; edge [E] the slots with a prescribed DOF at either end (their relative motion also
-    has a prescribed part)."""
+    """One slot set's share of a reduced map: diff [m, 3 S] = Phi_j - Phi_i (the basis rows of
+    sphere j minus those of sphere i, per axis: column c S + s is axis c of slot s); ref [3, S] (m)
+    the same difference of u_ref on the free DOFs; edge [E] the slots with a prescribed DOF at
+    either end (their relative motion also has a prescribed part). diff is kept flat: reshaped from
+    [m, 3, S] inside the scan, XLA:CPU copied it (or ran its products slowly) at every step, 40 us
+    of a hyper-reduced beam step of 70 (docs/rom-accuracy.md, hyper-reduction)."""
 
     diff: jax.Array
     ref: jax.Array
@@ -47,8 +49,7 @@ class SlotBasis:
     def motion(self, slots, q, qdot, pu, pv):
         """(w, dv, None) of every slot (`dem.assembly.SlotMotion`); pu, pv: [N, 3] prescribed displacement
         (m) and velocity (m/s), zero on free DOFs."""
-        m = self.diff.shape[0]
-        r = (jnp.stack([q, qdot]) @ self.diff.reshape(m, -1)).reshape(2, 3, -1)
+        r = (jnp.stack([q, qdot]) @ self.diff).reshape(2, 3, -1)
         i, j = slots.i[self.edge], slots.j[self.edge]
         w = (r[0] + self.ref).at[:, self.edge].add((pu[j] - pu[i]).T)
         dv = r[1].at[:, self.edge].add((pv[j] - pv[i]).T)
@@ -56,7 +57,7 @@ class SlotBasis:
 
     def project(self, force):
         """-sum_s B_s^T F_s [m] (N) of slot forces F on sphere i ((x, y, z) of [S])."""
-        return -(self.diff.reshape(self.diff.shape[0], -1) @ jnp.concatenate(force))
+        return -(self.diff @ jnp.concatenate(force))
 
 
 def slot_differences(basis, slots) -> jax.Array:
@@ -75,7 +76,8 @@ def slot_basis(model: dy.Model, basis, u_ref, slots) -> SlotBasis:
         edge = np.flatnonzero(prescribed[np.asarray(slots.i)] | prescribed[np.asarray(slots.j)])
     except jax.errors.TracerArrayConversionError:  # traced: every slot takes the prescribed part
         edge = np.arange(slots.size)
-    return SlotBasis(diff=jnp.transpose(slot_differences(basis, slots), (2, 1, 0)), ref=(ur[slots.j] - ur[slots.i]).T,
+    diff = jnp.transpose(slot_differences(basis, slots), (2, 1, 0))  # [m, 3, S]
+    return SlotBasis(diff=diff.reshape(diff.shape[0], -1), ref=(ur[slots.j] - ur[slots.i]).T,
                      edge=jnp.asarray(edge, jnp.int32))
 
 
@@ -123,7 +125,7 @@ class ReducedMap:
             uv = jnp.stack([q, qdot]) @ self.basis_t
             return asm.gather_motion(model, jnp.where(model.free, self.u_ref + uv[0], prescribed[0]),
                                      jnp.where(model.free, uv[1], prescribed[1]))
-        if self.bonds.diff.shape[2] != model.bonds.size:
+        if self.bonds.diff.shape[1] != 3 * model.bonds.size:
             raise ValueError("reduced map: built for another model's slots (rom.reduced_map(model, ...))")
         pu, pv = (jnp.where(model.free, 0.0, p).reshape(-1, 3) for p in prescribed[:2])
         return (self.bonds.motion(model.bonds, q, qdot, pu, pv),
