@@ -109,30 +109,26 @@ def test_sampled_run_close_to_plain_reduced_run(case):
     assert rec.kinetic_energy.max() < 1.1 * plain.kinetic_energy.max()
 
 
-def test_hyper_estimate_from_reduced_coordinates_matches_fields():
-    """The hyper-reduced case's deviation from the plain run, computed from q and one pass over the
-    plain fields, is |u_h - u_p| / |u_h| of the fields themselves; its frames the plain run lacks
-    take the plain RMS."""
+def test_hyper_estimate_from_reduced_coordinates_matches_fields(case):
+    """The hyper-reduced case's deviation from the plain run, computed from q at the sub-model's
+    observed DOFs and the loads' part, is |u_h - u_p| / |u_h| of the full fields themselves; its
+    frames the plain run lacks take the plain RMS."""
     import types
 
     from jaxdem_pod.app.estimates import hyper_estimated_error
 
-    rng = np.random.default_rng(3)
-    n_dofs, m, frames = 60, 4, 9
-    free = np.ones(n_dofs, bool)
-    free[:6] = False
-    phi = np.where(free[:, None], rng.normal(size=(n_dofs, m)), 0.0)
-    u_ref = np.where(free, 1e-6 * rng.normal(size=n_dofs), 0.0)
-    steps = np.arange(frames) * 10
-    loads = np.where(free, 0.0, 1e-5 * np.sin(steps[:, None] / 7.0 + np.arange(n_dofs)))
-    q_p = 1e-5 * rng.normal(size=(frames, m))
-    q_h = q_p + 1e-7 * rng.normal(size=(frames, m))
-    u_p, u_h = (np.where(free, u_ref + q @ phi.T, loads) for q in (q_p, q_h))
-    plain = types.SimpleNamespace(fields=u_p[1:], field_steps=steps[1:], error_estimate=np.linspace(1.0, 2.0, frames - 1),
-                                  attrs={"error_estimate_percent": 1.7})
-    rmap = types.SimpleNamespace(basis_t=phi.T, u_ref=u_ref)
-    per_frame, attrs = hyper_estimated_error(plain, steps, q_h, rmap)
-    dev = 100 * np.linalg.norm(u_h - u_p, axis=1) / np.linalg.norm(u_h, axis=1)
-    np.testing.assert_allclose(per_frame[1:], np.hypot(plain.error_estimate, dev[1:]), rtol=1e-9)
-    assert per_frame[0] == pytest.approx(1.7)  # not in the plain run: its RMS
-    assert attrs["error_estimate_percent"] == pytest.approx(np.sqrt(np.mean(per_frame ** 2)))
+    model, plain = case["model"], case["plain"]
+    sub, rec, fields = _hyper_run(case, hyper.fit_weights(case["g"], 1e-2))
+    frames = plain.fields.shape[0]
+    kept = np.delete(np.arange(frames), 3)  # frame 3 is missing from the plain case
+    given = types.SimpleNamespace(fields=plain.fields[kept], field_steps=plain.field_steps[kept],
+                                  error_estimate=np.linspace(1.0, 2.0, kept.size), attrs={"error_estimate_percent": 1.7})
+    per_frame, attrs = hyper_estimated_error(given, sub, rec.fields, rec.field_steps, case["rmap"], np.asarray(model.free))
+    u_h, u_p = fields.reshape(frames, -1), np.asarray(plain.fields).reshape(frames, -1)
+    norm = np.linalg.norm(u_h, axis=1)
+    dev = 100 * np.linalg.norm(u_h - u_p, axis=1) / np.where(norm > 0, norm, 1.0)
+    assert dev[1:].max() > 1e-3  # the sampled run does deviate
+    np.testing.assert_allclose(per_frame[kept[1:]], np.hypot(given.error_estimate[1:], dev[kept[1:]]), rtol=1e-8)
+    assert per_frame[0] == 0.0 and norm[0] == 0.0  # at rest: skipped
+    assert per_frame[3] == pytest.approx(1.7)  # no plain frame: the plain run's RMS
+    assert attrs["error_estimate_percent"] == pytest.approx(np.sqrt(np.mean(per_frame[1:] ** 2)))

@@ -33,7 +33,7 @@ def estimated_error(model: dy.Model, rmap, recording: dy.Recording, final: dy.St
                        "error_estimate_setup_time_s": t1 - t0}
 
 
-def hyper_estimated_error(plain, field_steps, q, rmap) -> tuple[np.ndarray, dict]:
+def hyper_estimated_error(plain, sub, sub_fields, field_steps, rmap, free) -> tuple[np.ndarray, dict]:
     """(error_estimate [frames] %, attrs) of a hyper-reduced run from the plain reduced case of the
     same basis (`plain`: its results case, with its own error_estimate): per frame, the plain
     run's estimate and the hyper-reduced run's own deviation from the plain run (relative to its
@@ -41,33 +41,41 @@ def hyper_estimated_error(plain, field_steps, q, rmap) -> tuple[np.ndarray, dict
     more than the hyper-reduced run itself (its steps are rom_step / hrom_step times cheaper).
     Frames the plain run did not store count its estimate's RMS.
 
-    field_steps [F], q [F, m]: the hyper-reduced run's field frames and its reduced coordinates
-    there (`hyper.SubModel.coordinates`); rmap: the `rom.ReducedMap` of the basis. Both runs' fields
-    are u_ref + Phi q on the free DOFs and the loads on the prescribed ones, so the deviation is
-    |Phi_u dq| (Phi_u the displacement rows) with the plain run's q from its stored fields by least
-    squares: one pass over those fields (the hyper-reduced run's full fields are never read; their
-    difference cost more than its 1200 steps)."""
+    sub: the run's `hyper.SubModel`, sub_fields [F, 3n] its recorded fields at field_steps [F];
+    rmap: the plain run's `rom.ReducedMap`; free [3N or 6N]: the full model's free DOFs. Both runs' fields are u_ref + Phi q on the free DOFs and
+    the loads on the prescribed ones, so the deviation is |Phi_u dq| (Phi_u the displacement rows)
+    and |u|^2 that of u_ref + Phi_u q plus the loads' (every prescribed sphere is in the sub-model).
+    q comes from the fields at the sub-model's m key DOFs (`SubModel.key_recover`), the plain run's
+    from the same DOFs of its fields: neither run's full fields are read in full (their difference
+    cost more than the hyper-reduced run's 1200 steps)."""
     t0 = time.perf_counter()
     plain_fields = np.asarray(plain.fields).reshape(plain.fields.shape[0], -1)  # displacements [F, 3N]
-    phi_u = np.asarray(rmap.basis_t)[:, : plain_fields.shape[1]].T  # [3N, m]; with rotations the u rows
-    u_ref = np.asarray(rmap.u_ref)[: plain_fields.shape[1]]
-    gram = phi_u.T @ phi_u
+    n_u = plain_fields.shape[1]
+    phi_u = np.asarray(rmap.basis_t)[:, :n_u].T  # [3N, m]; with rotations the displacement rows
+    u_ref = np.asarray(rmap.u_ref)[:n_u]
+    sub_fields = np.asarray(sub_fields).reshape(len(sub_fields), -1)
+    u_ref_sub = np.asarray(sub.cmap.u_ref)
+    q = (sub_fields[:, sub.key_dofs] - u_ref_sub[sub.key_dofs]) @ sub.key_recover.T
+    key = sub.full_dofs(sub.key_dofs, n_u // 3)
     _, ia, ib = np.intersect1d(field_steps, plain.field_steps, return_indices=True)
-    y = plain_fields[ib] @ phi_u if ib.size < plain_fields.shape[0] else plain_fields @ phi_u  # Phi_u^T u_p
-    u2 = np.einsum("ij,ij->i", plain_fields, plain_fields)[ib]  # |u_p|^2
-    q_plain = np.linalg.solve(gram, (y - u_ref @ phi_u).T).T
-    q = np.asarray(q)
+    if np.all(key < n_u):  # the key DOFs are displacements: the plain fields have them
+        q_plain = (plain_fields[np.ix_(ib, key)] - u_ref[key]) @ sub.key_recover.T
+    else:  # a rotation among them: least squares on the plain run's displacements
+        q_plain = np.linalg.lstsq(phi_u, (plain_fields[ib] - u_ref).T, rcond=None)[0].T
+    lp = sub.model.loads  # the DOFs the loads move (held ones stay at 0)
+    moving = np.asarray(lp.prescribed) & (np.any(np.asarray(lp.sine_amplitude) != 0, axis=0) | (np.asarray(lp.velocity) != 0))
+    loads = sub_fields[:, np.flatnonzero(moving[: sub_fields.shape[1]])]
+    presc2 = np.einsum("ij,ij->i", loads, loads)
+    gram = phi_u.T @ phi_u
+    ref_free = np.where(np.asarray(free)[:n_u], u_ref, 0.0)
+    free2 = np.einsum("fi,ij,fj->f", q, gram, q) + 2.0 * q @ (phi_u.T @ ref_free) + ref_free @ ref_free
+    unorm = np.sqrt(np.maximum(free2 + presc2, 0.0))
     dq = q[ia] - q_plain
-    dev2 = np.maximum(np.einsum("fi,ij,fj->f", dq, gram, dq), 0.0)  # |Phi_u dq|^2
-    # |u| of the hyper-reduced run: u_p + Phi_u dq where the plain run has the frame, else the free
-    # DOFs' |u_ref + Phi_u q| (the loads' part unknown there; such frames take the plain RMS).
-    unorm = np.sqrt(np.maximum(np.einsum("fi,ij,fj->f", q, gram, q) + 2.0 * q @ (phi_u.T @ u_ref) + u_ref @ u_ref, 0.0))
-    unorm[ia] = np.sqrt(np.maximum(u2 + 2.0 * np.einsum("fi,fi->f", y, dq) + dev2, 0.0))
     keep = unorm > 0
     plain_est = np.full(len(field_steps), float(plain.attrs["error_estimate_percent"]))
     plain_est[ia] = np.asarray(plain.error_estimate)[ib]
     deviation = np.zeros(len(field_steps))
-    deviation[ia] = np.sqrt(dev2)
+    deviation[ia] = np.sqrt(np.maximum(np.einsum("fi,ij,fj->f", dq, gram, dq), 0.0))
     deviation = np.where(keep, 100.0 * deviation / np.where(keep, unorm, 1.0), 0.0)
     per_frame = np.where(keep, np.hypot(plain_est, deviation), 0.0)
     return per_frame, {"error_estimate_percent": estimate.eq24_percent(per_frame, unorm),

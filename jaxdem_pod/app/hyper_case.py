@@ -59,8 +59,8 @@ def run_hyper_reduced(ctx: Context, name: str, model: dy.Model, probe: int, reco
     n_int = n_steps // k
     _, rec, timings = ctx.simulate(name, sub.model, sub.cmap, dy.initial_state(sub.model, sub.cmap), n_int,
                                    sub.recorder(recorder(field_stride // k)), k=k, chunk_factor=HYPER_CHUNK_FACTOR)
-    q = sub.coordinates(rec.fields)
-    rec = dy.Recording(**{**rec.__dict__, "fields": hyper.full_fields(model, rmap, sub, rec, q=q), "sphere_damage": None})
+    sub_fields = rec.fields
+    rec = dy.Recording(**{**rec.__dict__, "fields": hyper.full_fields(model, rmap, sub, rec), "sphere_damage": None})
     attrs = {"kind": "hyper_reduced", "n_modes": basis.n_modes, "k": k, "dt_critical_s": dt_crit,
              "tolerance": sampling.tolerance, "training_residual": sampling.residual,
              "n_sampled_bonds": sub.n_bonds, "n_sampled_contacts": sub.n_contacts,
@@ -75,7 +75,7 @@ def run_hyper_reduced(ctx: Context, name: str, model: dy.Model, probe: int, reco
         attrs["rom_step_cost_s"] = plain.wall_time_s / (n_steps // plain.attrs["k"])
     per_frame = None
     if plain is not None and plain.error_estimate is not None:
-        per_frame, est = hyper_estimated_error(plain, rec.field_steps, q, rmap)
+        per_frame, est = hyper_estimated_error(plain, sub, sub_fields, rec.field_steps, rmap, np.asarray(model.free))
         attrs.update(est)
     extra = {"sampled_slots": sampling.slots, "weights": sampling.weights}
     units = {"extra/sampled_slots": "1", "extra/weights": "1"}

@@ -218,7 +218,8 @@ class SubModel:
     fixed and unbonded, come after them); `bonds_kept`, `contacts_kept`: the full-model slots its
     first bond and contact slots are (padding slots after them); `recover` [m, n_obs] maps the
     sub-model's free displacements at `observed` DOFs minus u_ref to q (least squares; exact
-    because the observed rows of Phi have full column rank)."""
+    because the observed rows of Phi have full column rank); `key_recover` [m, m] does the same
+    from the m DOFs `key_dofs` alone (the pivots of Phi^T, whose spheres the sub-model keeps)."""
 
     model: dy.Model
     cmap: ReducedMap
@@ -227,6 +228,8 @@ class SubModel:
     recover: np.ndarray
     bonds_kept: np.ndarray
     contacts_kept: np.ndarray
+    key_dofs: np.ndarray
+    key_recover: np.ndarray
 
     @property
     def n_bonds(self) -> int:
@@ -254,6 +257,14 @@ class SubModel:
         f = np.asarray(fields).reshape(len(fields), -1)
         u_ref = np.asarray(self.cmap.u_ref)
         return (f[:, self.observed] - u_ref[self.observed]) @ self.recover.T
+
+    def full_dofs(self, dofs, n_full: int) -> np.ndarray:
+        """The DOF indices in the full model (n_full spheres) of sub-model DOFs: translations 3a + c,
+        and with rotations the rotation rows 3 n_sub + 3a + c, of sub sphere a = full sphere spheres[a]."""
+        dofs = np.asarray(dofs)
+        n_sub = self.model.n_spheres
+        local = dofs % (3 * n_sub)
+        return (dofs >= 3 * n_sub) * 3 * n_full + 3 * self.spheres[local // 3] + local % 3
 
     def state(self, state: dy.State) -> dy.State:
         """The sub-model's state from a reduced state of the full model in the same basis: the same
@@ -336,15 +347,19 @@ def sub_model(model: dy.Model, rmap: ReducedMap, sampling: Sampling, keep_sphere
     cmap = rom.with_slots(sub, jnp.asarray(basis), padded(np.asarray(rmap.u_ref), 0.0), rmap.mass, rmap.mass_inv)
     observed = np.flatnonzero(np.asarray(sub.free))
     recover = np.linalg.pinv(basis[observed])
+    # The m pivoted DOFs alone determine q too (Phi's rows there are its best-conditioned m x m block).
+    key_full = free_dofs[piv[: phi.shape[1]]]
+    local = key_full % (3 * n)
+    key_dofs = (key_full >= 3 * n) * 3 * cap_n + 3 * index[local // 3] + local % 3
     return SubModel(model=sub, cmap=cmap, spheres=spheres, observed=observed, recover=recover,
-                    bonds_kept=bonds_keep, contacts_kept=cont_keep)
+                    bonds_kept=bonds_keep, contacts_kept=cont_keep, key_dofs=key_dofs,
+                    key_recover=np.linalg.inv(phi[key_full]))
 
 
-def full_fields(model: dy.Model, rmap: ReducedMap, sub: SubModel, recording: dy.Recording, q=None) -> np.ndarray:
+def full_fields(model: dy.Model, rmap: ReducedMap, sub: SubModel, recording: dy.Recording) -> np.ndarray:
     """Full-model displacement fields [F, 3N] (m) of a hyper-reduced run: u_f = u_ref + Phi q on the
-    free DOFs (q [F, m] recovered from the sub-model's fields unless given), the loads on the
-    prescribed ones."""
-    q = sub.coordinates(recording.fields) if q is None else np.asarray(q)
+    free DOFs (q recovered from the sub-model's fields), the loads on the prescribed ones."""
+    q = sub.coordinates(recording.fields)
     u = np.asarray(rmap.u_ref)[None, :] + q @ np.asarray(rmap.basis).T
     t = recording.field_steps * float(model.dt)
     up = np.asarray(jax.vmap(model.loads.displacement)(jnp.asarray(t)))
