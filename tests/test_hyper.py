@@ -118,7 +118,8 @@ def test_hyper_estimate_from_reduced_coordinates_matches_fields(case):
     from jaxdem_pod.app.estimates import hyper_estimated_error
 
     model, plain = case["model"], case["plain"]
-    sub, rec, fields = _hyper_run(case, hyper.fit_weights(case["g"], 1e-2))
+    # The sampling (so the compiled program) of test_sampled_run_close_to_plain_reduced_run.
+    sub, rec, fields = _hyper_run(case, hyper.fit_weights(case["g"], 1e-3))
     frames = plain.fields.shape[0]
     kept = np.delete(np.arange(frames), 3)  # frame 3 is missing from the plain case
     given = types.SimpleNamespace(fields=plain.fields[kept], field_steps=plain.field_steps[kept],
