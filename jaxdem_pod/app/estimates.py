@@ -64,7 +64,7 @@ def hyper_estimated_error(plain, sub, sub_fields, field_steps, rmap, free) -> tu
         q_plain = np.linalg.lstsq(phi_u, (plain_fields[ib] - u_ref).T, rcond=None)[0].T
     lp = sub.model.loads  # the DOFs the loads move (held ones stay at 0)
     moving = np.asarray(lp.prescribed) & (np.any(np.asarray(lp.sine_amplitude) != 0, axis=0) | (np.asarray(lp.velocity) != 0))
-    loads = sub_fields[:, np.flatnonzero(moving[: sub_fields.shape[1]])]
+    loads = sub_fields[:, np.flatnonzero(moving[: 3 * sub.model.n_spheres])]  # displacements only
     presc2 = np.einsum("ij,ij->i", loads, loads)
     gram = phi_u.T @ phi_u
     ref_free = np.where(np.asarray(free)[:n_u], u_ref, 0.0)
