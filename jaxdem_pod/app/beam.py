@@ -197,7 +197,8 @@ def _report(ctx: Context, setup, basis: pod.Basis, full, results) -> str:
                                 ) if basis is not None else "(no damped snapshot run in this invocation)"
     extra = [[n, r.attrs.get("k"), *(r.attrs.get(a) for a in metrics.REDUCED_ERRORS), r.attrs.get("error_estimate_percent"),
               r.attrs.get("peak_uz_ratio"),
-              r.attrs.get("hf_power_ratio"), r.attrs.get("hf_power_floor"), r.attrs.get("hf_noise_ratio"), r.wall_time_s, r.attrs.get("offline_time_s"), *metrics.speed_ups(full, r)]
+              *(r.attrs.get(a) for a in ("hf_power_ratio", "hf_power_floor", "hf_noise_ratio")),
+              r.wall_time_s, r.attrs.get("offline_time_s"), *metrics.speed_ups(full, r)]
              for n, r in results.items()]
     table2 = report.markdown_table(["modes", "RMSE % (ours)", "lower bound % (best m-mode basis)",
                                     "projection % (this basis)", "global error %", "RMSE % (paper)",

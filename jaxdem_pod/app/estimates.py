@@ -42,9 +42,10 @@ def hyper_estimated_error(plain, sub, sub_fields, field_steps, rmap, free) -> tu
     Frames the plain run did not store count its estimate's RMS.
 
     sub: the run's `hyper.SubModel`, sub_fields [F, 3n] its recorded fields at field_steps [F];
-    rmap: the plain run's `rom.ReducedMap`; free [3N or 6N]: the full model's free DOFs. Both runs' fields are u_ref + Phi q on the free DOFs and
-    the loads on the prescribed ones, so the deviation is |Phi_u dq| (Phi_u the displacement rows)
-    and |u|^2 that of u_ref + Phi_u q plus the loads' (every prescribed sphere is in the sub-model).
+    rmap: the plain run's `rom.ReducedMap`; free [3N or 6N]: the full model's free DOFs. Both runs'
+    fields are u_ref + Phi q on the free DOFs and the loads on the prescribed ones, so the deviation
+    is |Phi_u dq| (Phi_u the displacement rows) and |u|^2 that of u_ref + Phi_u q plus the loads'
+    (every prescribed sphere is in the sub-model).
     q comes from the fields at the sub-model's m key DOFs (`SubModel.key_recover`), the plain run's
     from the same DOFs of its fields: neither run's full fields are read in full (their difference
     cost more than the hyper-reduced run's 1200 steps)."""
@@ -62,9 +63,8 @@ def hyper_estimated_error(plain, sub, sub_fields, field_steps, rmap, free) -> tu
         q_plain = (plain_fields[np.ix_(ib, key)] - u_ref[key]) @ sub.key_recover.T
     else:  # a rotation among them: least squares on the plain run's displacements
         q_plain = np.linalg.lstsq(phi_u, (plain_fields[ib] - u_ref).T, rcond=None)[0].T
-    lp = sub.model.loads  # the DOFs the loads move (held ones stay at 0)
-    moving = np.asarray(lp.prescribed) & (np.any(np.asarray(lp.sine_amplitude) != 0, axis=0) | (np.asarray(lp.velocity) != 0))
-    loads = sub_fields[:, np.flatnonzero(moving[: 3 * sub.model.n_spheres])]  # displacements only
+    moving = sub.model.loads.moving_dofs()
+    loads = sub_fields[:, moving[moving < 3 * sub.model.n_spheres]]  # displacements only
     presc2 = np.einsum("ij,ij->i", loads, loads)
     gram = phi_u.T @ phi_u
     ref_free = np.where(np.asarray(free)[:n_u], u_ref, 0.0)

@@ -32,6 +32,11 @@ class PrescribedMotion:
         phase = jnp.sin(2.0 * jnp.pi * self.sine_frequency * t) * ramp_envelope(t, self.sine_ramp)
         return phase @ self.sine_amplitude + self.velocity * t
 
+    def moving_dofs(self) -> np.ndarray:
+        """Indices of the DOFs the motion moves (a sine or a velocity; held DOFs stay at 0), host side."""
+        amp = np.asarray(self.sine_amplitude)
+        return np.flatnonzero(np.any(amp != 0, axis=0) | (np.asarray(self.velocity) != 0))
+
     def fastest_period(self) -> float:
         """Shortest sinusoid period (s), inf when there is none (host side)."""
         f = np.asarray(self.sine_frequency)
