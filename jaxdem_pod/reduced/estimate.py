@@ -155,6 +155,9 @@ class FrameResiduals:
     def dense(self) -> np.ndarray:
         return self.forces - self.coeffs @ self.mass_basis.T
 
+    def astype(self, dtype) -> "FrameResiduals":
+        return FrameResiduals(*(np.asarray(a, dtype) for a in (self.forces, self.coeffs, self.mass_basis)))
+
 
 def _host_basis(rmap) -> np.ndarray:
     """Phi [3N, m] on the host, transposed by numpy: `rmap.basis` is an eager jax transpose, which
@@ -225,14 +228,19 @@ def enrichment(model: dy.Model, rmap, residuals: FrameResiduals, jacobi_inv, n: 
     """Psi [3N, n'] (1/sqrt(kg)), n' <= n: the first n left singular vectors of the quasi-static
     error shapes D^-1 r_j of the residuals (`FrameResiduals`, F frames), made M-orthogonal to the
     basis and M-orthonormal (Psi^T M Psi = I). Directions the residual does not reach are dropped."""
-    d_inv = np.asarray(jacobi_inv)
+    # The range finder only has to find directions: in single precision its six passes over the
+    # frame forces move half the bytes (the estimate moved by < 1e-5 relative), and what follows
+    # (the M-orthogonalisation, the transport) is double again.
+    r32 = residuals.astype(np.float32)
+    d_inv = np.asarray(jacobi_inv, np.float32)
     d_inv_t = np.transpose(d_inv, (0, 2, 1))
     n_dofs, n_frames = residuals.forces.shape[1], residuals.forces.shape[0]
     # X = D^-1 R^T by its products only (X w = D^-1 (R^T w), X^T y = R (D^-T y)): neither R nor X is
     # formed, and only the n leading directions are found (a fraction of the [F, F] Gram matrix).
-    u, s = pod.randomized_svd(lambda w: _blocks_times(d_inv, residuals.rmatmul(w)),
-                              lambda y: residuals @ _blocks_times(d_inv_t, y), (n_dofs, n_frames), n, seed=0,
-                              power_iterations=POWER_ITERATIONS)
+    u, s = pod.randomized_svd(lambda w: _blocks_times(d_inv, r32.rmatmul(w.astype(np.float32))),
+                              lambda y: r32 @ _blocks_times(d_inv_t, y.astype(np.float32)), (n_dofs, n_frames), n,
+                              seed=0, power_iterations=POWER_ITERATIONS)
+    u, s = np.asarray(u, np.float64), np.asarray(s, np.float64)
     if s.size == 0 or s[0] <= 0.0:
         return np.zeros((n_dofs, 0))
     # Singular values below 1e-6 of the largest are round-off.
