@@ -11,8 +11,10 @@ hyper-reduction off) from a base config, changing one thing at a time:
   1e-6 / 8e-6 / 8e-5 m; sudden start; drive frequency 0.2 / 0.6 / 1.2 of f1; damage onset
   eps_crack_onset 1e-4 / 1e-3; and the paper's literal beam (experiments/beam_vibration.toml: 0.4 m,
   driven at 0.93 f1 = 2.69 kHz, damaging, sudden start) with and without the ramp and damage;
-- plate: experiments/plate_density_sweep_elastic.toml and its damaging, sudden-start variants
-  (five predicted densities, 23 modes).
+- plate: experiments/plate_density_sweep_elastic.toml (first frequency f1 = 10.3 kHz at 4200
+  kg/m^3, driven at 0.15 f1) and its damaging, sudden-start variants (five predicted densities, 23
+  modes); drive amplitude 1e-6 / 8e-5 m; drive frequency 0.2 / 0.6 / 1.2 of f1; damage onset 1e-4;
+  10 and 50 pooled modes.
 
 Prints one markdown row per (point, case) with rmse_percent, rmse_projection_percent,
 rmse_lower_bound_percent, rmse_global_percent and k, writes them to DIR/rom_accuracy.json and the
@@ -36,6 +38,10 @@ from jaxdem_pod.app import cli  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 F1_ELASTIC = 6.07e3  # Hz, first bending pair of the 0.2 m beam (6.071 / 6.083 kHz, assembled stiffness)
+# Hz, the elastic plate's first frequency at the middle predicted density 4200 kg/m^3 (eigsh of the
+# rest stiffness of the free DOFs on Jacobian-vector products; 11.04 kHz at 3680 to 9.43 kHz at 5050,
+# so the shipped 1.5 kHz drive is 0.14-0.16 f1).
+F1_PLATE = 10.34e3
 MODES = "[5,10,20,50,100]"
 ATTRS = ("rmse_percent", "rmse_projection_percent", "rmse_lower_bound_percent", "rmse_global_percent", "k")
 
@@ -58,6 +64,14 @@ POINTS = {
         ("plate, elastic (ramp 1, no damage)", "plate_density_sweep_elastic", []),
         ("plate, sudden start", "plate_density_sweep_elastic", ["load.ramp_periods=0"]),
         ("plate, paper's literal (damage, sudden)", "plate_density_sweep", []),
+        ("plate, A 1e-6", "plate_density_sweep_elastic", ["load.amplitude=1e-6"]),
+        ("plate, A 8e-5", "plate_density_sweep_elastic", ["load.amplitude=8e-5"]),
+        ("plate, f/f1 0.2", "plate_density_sweep_elastic", [f"load.frequency={0.2 * F1_PLATE:.1f}"]),
+        ("plate, f/f1 0.6", "plate_density_sweep_elastic", [f"load.frequency={0.6 * F1_PLATE:.1f}"]),
+        ("plate, f/f1 1.2", "plate_density_sweep_elastic", [f"load.frequency={1.2 * F1_PLATE:.1f}"]),
+        ("plate, eps_crack_onset 1e-4 (damage)", "plate_density_sweep_elastic", ["material.eps_crack_onset=1e-4"]),
+        ("plate, 10 modes", "plate_density_sweep_elastic", ["sweep.modes=10"]),
+        ("plate, 50 modes", "plate_density_sweep_elastic", ["sweep.modes=50"]),
     ],
 }
 

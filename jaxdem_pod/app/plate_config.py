@@ -43,7 +43,9 @@ _PLATE = {
     "time": TimeConfig(dt=6.524e-7, steps=6000, chunk=200),
     "probe": ProbeConfig((-0.0317, -0.0463, -0.0089)),
     "rom": RomConfig(modes=(23,)),
-    "hyper_reduction": HyperReductionConfig(tolerance=1e-2, modes=23),
+    # 3e-3 rather than 1e-2: hrom/<rho> within 0.89-1.08x of rom/<rho>'s RMSE on both plates (1e-2:
+    # up to 1.94x on the elastic one) for ~160-270 of the 9945 bonds instead of ~115-230 (NOTES.md).
+    "hyper_reduction": HyperReductionConfig(tolerance=3e-3, modes=23),
 }
 
 EXPERIMENT = Experiment(
