@@ -43,7 +43,9 @@ EXPERIMENT = Experiment(
         "material": MaterialConfig(eps_crack_onset=1e-2),
         "supports": (GroupConfig("y", -0.1, SPHERE_DIAMETER),),
         "load": LoadConfig(group=GroupConfig("y", 0.1, SPHERE_DIAMETER), ramp_periods=1.0),
-        "hyper_reduction": HyperReductionConfig(tolerance=1e-4, modes=10),
+        # 1e-3: 192 of the 12985 bonds, hrom_m10 1.08x rom_m10's RMSE (1e-4: 410 bonds, 1.04x);
+        # the elastic beam needs fewer slots for the same fit than the damaging one (NOTES.md).
+        "hyper_reduction": HyperReductionConfig(tolerance=1e-3, modes=10),
     })},
     checks=(check_rom_modes,),
 )
