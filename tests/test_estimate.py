@@ -6,6 +6,9 @@ y = +0.05 driven along z with 2e-5 sin(2 pi 2500 t); POD basis from the first 10
 damped (0.3) run; undamped reduced runs of 2000 steps, fields every 10 steps, recorded with the
 full-order force at the field frames (the estimate's residual).
 """
+import dataclasses
+
+import jax.numpy as jnp
 import numpy as np
 import pytest
 
@@ -38,6 +41,41 @@ def case(block, material):
 
     return dict(model=undamped, cmap=cmap, probe=probe, driven=driven, basis=basis, reduced=reduced,
                 jacobi=est.block_jacobi(undamped))
+
+
+def _reference_columns(model, histories, columns):
+    """K c by Jacobian-vector products of the whole force (`rom.stiffness_operator`), per column."""
+    cmap = dy.full_map(model)
+    state = dataclasses.replace(dy.initial_state(model, cmap), bonds=histories[0], contacts=histories[1])
+    u, v, _ = dy.force_inputs(model, cmap, state)
+    op = rom.stiffness_operator(model, state, u, v, model.dt)
+    return np.stack([np.asarray(op(jnp.asarray(c))) for c in columns])
+
+
+def test_slot_tangents_give_the_stiffness_of_the_whole_force(case, rng):
+    """W^T K W from the slots' own Jacobians (3 products) equals W^T K W by products of the whole
+    force, at rest and with a run's shear histories and damage (kappa raised to 3 eps0 on every
+    third bond); rows of W on prescribed DOFs do not count."""
+    model = case["model"]
+    cmap = dy.full_map(model)
+    final, _, _ = dy.simulate(model, cmap, dy.initial_state(model, cmap), 300,
+                              dy.make_recorder(model.n_spheres, energy=False), chunk=300)
+    eps0 = float(np.asarray(dy.contact_constants(model).eps0))
+    kappa = np.asarray(final.bonds.kappa).copy()
+    kappa[::3] = 3 * eps0
+    damaged = (dataclasses.replace(final.bonds, kappa=jnp.asarray(kappa)), final.contacts)
+    w = rng.normal(size=(3 * model.n_spheres, 6))
+    free = np.asarray(model.free)
+    forms = {}
+    for name, histories in (("rest", est.rest_histories(model)), ("damaged", damaged)):
+        ref = np.where(free[:, None], w, 0.0).T @ _reference_columns(model, histories, w.T).T
+        forms[name] = est.stiffness_form(model, w, histories)
+        np.testing.assert_allclose(forms[name], ref, rtol=0, atol=1e-12 * np.abs(ref).max())
+        np.testing.assert_array_equal(est.stiffness_form(model, np.where(free[:, None], w, 5.0), histories),
+                                      forms[name])
+    # The histories enter (at zero normal strain the law is on its undamaged compressive branch, so
+    # the difference is the shear's: 7e-4 of the largest entry), and the two paths agree on both.
+    assert np.abs(forms["damaged"] - forms["rest"]).max() > 1e-4 * np.abs(forms["rest"]).max()
 
 
 def test_modal_response_is_exact_for_piecewise_linear_forcing():

@@ -261,7 +261,13 @@ def test_block_jacobi_with_rotations_inverts_the_diagonal_blocks(cluster):
     n = cluster.n_spheres
     inv = np.asarray(estimate.block_jacobi(cluster))
     assert inv.shape == (2 * n, 3, 3)
-    k = estimate._stiffness_columns(cluster, np.eye(6 * n), estimate.rest_histories(cluster))  # row c: K e_c
+    state = dy.initial_state(cluster, dy.full_map(cluster))
+    u, v, _ = dy.force_inputs(cluster, dy.full_map(cluster), state)
+    op = rom.stiffness_operator(cluster, state, u, v, cluster.dt)  # the whole force's tangent, column by column
+    k = np.stack([np.asarray(op(jnp.asarray(c))) for c in np.eye(6 * n)])  # row c: K e_c
+    # W = I: the form is K itself (K^T = k; K is not exactly symmetric with rotations).
+    np.testing.assert_allclose(estimate.stiffness_form(cluster, np.eye(6 * n), estimate.rest_histories(cluster)),
+                               k.T, rtol=0, atol=1e-12 * np.abs(k).max())  # the slots' tangents, 9 products
     for b in range(2 * n):
         sphere = b % n
         if sphere in (0, 3):

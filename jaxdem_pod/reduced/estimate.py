@@ -40,8 +40,9 @@ Hyper-reduced runs: `app.estimates.hyper_estimated_error` (the plain run's estim
 deviation from it): their sub-model never assembles the full-order force.
 
 Cost: the run assembles its full-order force at each field frame (one scatter-add over the slots,
-no law evaluation); the estimate then needs m + n_enrich linearised evaluations per run and
-3 x (colours) once per model (D), in one compiled shape per model (`COLUMN_CHUNK`).
+no law evaluation); K enters through the slots' own tangents, 3 linearised law evaluations (9 with
+rotations) per run and per model (D) whatever m + n_enrich, and one gather-multiply-scatter
+of the m + n_enrich columns (`_slot_jacobians`).
 Units: SI (m, s, kg, N); results in percent.
 """
 from __future__ import annotations
@@ -54,10 +55,12 @@ import numpy as np
 import scipy.linalg
 import scipy.signal
 
+from ..dem import assembly as asm
 from ..dem import dynamics as dy
-from . import pod, rom
+from ..dem import slots as sl
+from . import pod
 
-__all__ = ["CALIBRATION", "N_ENRICH", "FrameResiduals", "error_estimate", "eq24_percent", "block_jacobi", "enrichment",
+__all__ = ["CALIBRATION", "N_ENRICH", "FrameResiduals", "error_estimate", "eq24_percent", "block_jacobi", "stiffness_form", "enrichment",
            "frame_residuals", "residual_factors", "rest_histories", "modal_response", "transported_error"]
 
 # Factor on the transported error (dimensionless), calibrated once on the shipped experiments
@@ -75,26 +78,6 @@ POWER_ITERATIONS = 2
 # Enrichment directions (unit vectors) whose squared M-norm after the projection off Phi falls below
 # this fraction of the largest DOF mass are dropped: they lay in span(Phi) (a basis of every free DOF).
 RANK_TOL = 1e-8
-# Columns per compiled stiffness evaluation (shapes padded to this: one compiled shape per model;
-# the columns run one after the other inside, so a smaller chunk wastes less on padding).
-COLUMN_CHUNK = 16
-
-
-def _greedy_colouring(n: int, i: np.ndarray, j: np.ndarray) -> np.ndarray:
-    """Colour [n] of each sphere such that no two spheres joined by a slot share a colour (host side)."""
-    neighbours = [[] for _ in range(n)]
-    for a, b in zip(i.tolist(), j.tolist()):
-        if a != b:
-            neighbours[a].append(b)
-            neighbours[b].append(a)
-    colour = -np.ones(n, np.int64)
-    for s in np.argsort([-len(x) for x in neighbours], kind="stable"):
-        used = {colour[t] for t in neighbours[s]}
-        c = 0
-        while c in used:
-            c += 1
-        colour[s] = c
-    return colour
 
 
 def block_jacobi(model: dy.Model) -> jax.Array:
@@ -102,28 +85,21 @@ def block_jacobi(model: dy.Model) -> jax.Array:
     at rest: B = N blocks of sphere translations, and with rotations N more of the spheres'
     generalised rotations r theta (DOF 3N + k). Prescribed DOFs get a zero inverse (no error there).
 
-    K is the tangent of `rom.stiffness_operator` (the increment applied as one step would be), probed
-    with 3 x (colours) x (blocks per sphere) Jacobian-vector products: a unit displacement of axis c
-    of one kind of DOF of every sphere of one colour, no two of which share a bond, gives column c of
-    each of their diagonal blocks of that kind."""
+    K is the tangent of `rom.stiffness_operator` (the increment applied as one step would be), its
+    diagonal blocks summed from the slots' own tangents (`_slot_jacobians`, `stiffness_form`): each
+    slot adds its stiffness in w = u_j - u_i to the translation blocks of both its spheres and its
+    stiffness in r theta_i (r theta_j) to the rotation block of sphere i (j)."""
     n = model.n_spheres
-    ii = np.concatenate([np.asarray(model.bonds.i), np.asarray(model.contacts.i)]) if model.contacts.live \
-        else np.asarray(model.bonds.i)
-    jj = np.concatenate([np.asarray(model.bonds.j), np.asarray(model.contacts.j)]) if model.contacts.live \
-        else np.asarray(model.bonds.j)
-    colour = _greedy_colouring(n, ii, jj)
-    n_col = int(colour.max()) + 1
-    kinds = 2 if model.rotations else 1
-    probes = np.zeros((n_col, kinds, 3, kinds, n, 3))
-    for c in range(n_col):
-        for kind in range(kinds):
-            for ax in range(3):
-                probes[c, kind, ax, kind, colour == c, ax] = 1.0
-    blocks = _stiffness_columns(model, probes.reshape(n_col * kinds * 3, kinds * 3 * n), rest_histories(model))
-    # blocks[p] = K probe_p; block (kind, s) of colour c: column ax is its rows of probe (c, kind, ax).
-    blocks = np.asarray(blocks).reshape(n_col, kinds, 3, kinds, n, 3)
-    kb = np.concatenate([blocks[colour, kind, :, kind, np.arange(n), :] for kind in range(kinds)])  # [B, col, row]
-    kb = np.transpose(kb, (0, 2, 1))
+    kb = np.zeros(((2 if model.rotations else 1) * n, 3, 3))
+    signs = _output_signs(model.rotations)
+    for slots, jac in _live_slots(model, _slot_jacobians(model, rest_histories(model))):
+        k = -signs[None, :, None] * jac  # the slot's stiffness in its inputs (`stiffness_form`)
+        i, j = np.asarray(slots.i), np.asarray(slots.j)
+        np.add.at(kb, i, k[:, :3, :3])  # w = u_j - u_i: the same block at both ends
+        np.add.at(kb, j, k[:, :3, :3])
+        if model.rotations:
+            np.add.at(kb, n + i, k[:, 3:6, 3:6])
+            np.add.at(kb, n + j, k[:, 6:9, 6:9])
     free = np.asarray(model.free).reshape(-1, 3)
     kb = np.where(free[:, :, None] & free[:, None, :], kb, 0.0) + np.where(~free, 1.0, 0.0)[:, :, None] * np.eye(3)
     sym = 0.5 * (kb + np.transpose(kb, (0, 2, 1)))
@@ -189,34 +165,87 @@ def rest_histories(model: dy.Model):
     return state.bonds, state.contacts
 
 
-def _rest_stiffness(model, histories):
-    """The tangent stiffness operator u -> K u (N) of the free DOFs at zero displacement
-    (`rom.stiffness_operator`) with the given (bond, contact) histories (damage kappa, shear;
-    `rest_histories`: the bonds as built; a damaged run's: its secant stiffness)."""
-    cmap = dy.full_map(model)
-    state = dataclasses.replace(dy.initial_state(model, cmap), bonds=histories[0], contacts=histories[1])
-    u, v, _ = dy.force_inputs(model, cmap, state)
-    return rom.stiffness_operator(model, state, u, v, model.dt)
+def _slot_outputs(out, rotations: bool) -> jax.Array:
+    """[S, O]: a slot's force on sphere i (N), and with rotations its T_i / r_i, T_j / r_j (N)."""
+    parts = [sl.stack3(out.force)] + ([sl.stack3(t) for t in out.torque] if rotations else [])
+    return jnp.concatenate(parts, axis=1)
 
 
 @jax.jit
-def _stiffness_chunk(model, histories, columns):
-    """K c (N) for each row c [COLUMN_CHUNK, 3N] of columns, K of `_rest_stiffness`, one row at a
-    time (vmapped, the batched gathers and scatters cost 2x more, 7x with rotations)."""
-    return jax.lax.map(_rest_stiffness(model, histories), columns)
+def _slot_jacobians(model, histories):
+    """(J_b [S_b, O, P], J_c [S_c, O, P]) (N/m): each slot's outputs (`_slot_outputs`) per unit of
+    its inputs p, at zero displacement with the given (bond, contact) histories: the relative
+    displacement w = u_j - u_i (x, y, z), and with rotations r theta of sphere i, then of sphere j.
+    Increments are applied as one step of model.dt would apply them (w + d with dv + d / dt, a
+    spin r omega + d / dt), the linearisation of `rom.stiffness_operator`. The law is slot by slot,
+    so one Jacobian-vector product with the same unit input on every slot gives column p of every
+    slot's Jacobian: P products (3, or 9 with rotations) instead of one per column of K."""
+    cmap = dy.full_map(model)
+    state = dataclasses.replace(dy.initial_state(model, cmap), bonds=histories[0], contacts=histories[1])
+    u, v, _ = dy.force_inputs(model, cmap, state)
+    motions = asm.gather_motion(model, u, v)
+    dt = model.dt
+
+    def outputs(mb, mc):
+        _, _, outs = asm.slot_law(model, mb, mc, dt, state.bonds, state.contacts, state.n)
+        return tuple(_slot_outputs(o, model.rotations) for o in outs)
+
+    def unit(motion, p):
+        """The tangent of a motion for a unit of input p on every slot."""
+        w, _, spin = motion
+        z = jnp.zeros_like(w[0])
+
+        def axis(k, scale=1.0):  # (x, y, z) with scale on axis k, zero for k = None
+            return tuple(jnp.full_like(z, scale) if c == k else z for c in range(3))
+        dw = p if p < 3 else None
+        tangent_spin = None if spin is None else sl.SlotSpin(
+            spin_i=axis(p - 3 if 3 <= p < 6 else None, 1.0 / dt), spin_j=axis(p - 6 if p >= 6 else None, 1.0 / dt),
+            inv_r_i=z, inv_r_j=z)
+        return axis(dw), axis(dw, 1.0 / dt), tangent_spin
+
+    # One linearisation, its P unit inputs batched: one program the size of a single product.
+    _, linear = jax.linearize(outputs, *motions)
+    units = [tuple(None if m is None else unit(m, p) for m in motions) for p in range(9 if model.rotations else 3)]
+    columns = jax.vmap(linear)(*jax.tree.map(lambda *x: jnp.stack(x), *units))  # each [P, S, O]
+    return tuple(jnp.transpose(c, (1, 2, 0)) for c in columns)
 
 
-def _stiffness_columns(model, columns, histories):
-    """K c (N) [C, 3N] for each row c [3N] of columns [C, 3N], K of `_rest_stiffness` with the
-    given histories, COLUMN_CHUNK at a time (bounded memory; one compiled shape per model, whatever
-    C and whichever histories)."""
-    columns = np.asarray(columns)
-    n = columns.shape[0]
-    padded = np.zeros((-(-n // COLUMN_CHUNK) * COLUMN_CHUNK, columns.shape[1]))
-    padded[:n] = columns
-    out = [_stiffness_chunk(model, histories, jnp.asarray(padded[i: i + COLUMN_CHUNK]))
-           for i in range(0, padded.shape[0], COLUMN_CHUNK)]  # all dispatched before the first wait
-    return np.concatenate([np.asarray(o) for o in out])[:n]
+def _live_slots(model, jacobians):
+    """[(slots, J on the host)] of the bonds, and of the contacts while any contact slot is live."""
+    parts = [(model.bonds, jacobians[0])] + ([(model.contacts, jacobians[1])] if model.contacts.live else [])
+    return [(slots, np.asarray(jac)) for slots, jac in parts]
+
+
+def _output_signs(rotations: bool) -> np.ndarray:
+    """[P]: the sign that maps a slot's outputs onto its inputs' DOFs. Its force F is +F on sphere i
+    and -F on j, minus the tangent of its input w = u_j - u_i; T_i / r_i and T_j / r_j act on the
+    rotations r theta_i, r theta_j that are its spin inputs. So the slot's share of f is C^T y with
+    C = diag(signs) B (B its inputs' incidence) and K = -df/du = sum_e B_e^T (-diag(signs) J_e) B_e."""
+    return np.array([-1.0] * 3 + ([1.0] * 6 if rotations else []))
+
+
+def stiffness_form(model, w, histories) -> np.ndarray:
+    """W^T K W [C, C] (N/m times the square of w's unit) for w [nd, C], K the tangent stiffness
+    of the free DOFs at zero displacement with the given (bond, contact) histories (damage kappa,
+    shear; `rest_histories`: the bonds as built; a damaged run's: its secant stiffness), the
+    linearisation of `rom.stiffness_operator` (prescribed DOFs held). Summed slot by slot from the
+    slots' Jacobians: sum_e (B_e W)^T (-diag(signs) J_e) (B_e W), B_e W the columns' slot inputs
+    (`_output_signs`); K W itself is never formed."""
+    n = model.n_spheres
+    w = np.where(np.asarray(model.free)[:, None], np.asarray(w, float), 0.0)
+    c = w.shape[1]
+    wu = w[: 3 * n].reshape(n, 3, c)
+    wr = w[3 * n:].reshape(n, 3, c) if model.rotations else None
+    signs = _output_signs(model.rotations)
+    form = np.zeros((c, c))
+    for slots, jac in _live_slots(model, _slot_jacobians(model, histories)):
+        i, j = np.asarray(slots.i), np.asarray(slots.j)
+        d = wu[j] - wu[i]
+        if wr is not None:
+            d = np.concatenate([d, wr[i], wr[j]], axis=1)
+        kd = np.matmul(-signs[None, :, None] * jac, d)  # the slot's stiffness in its inputs, times d
+        form += d.reshape(-1, c).T @ kd.reshape(-1, c)
+    return form
 
 
 def _blocks_times(blocks, z):
@@ -317,11 +346,11 @@ def modal_response(omega, forcing, times) -> np.ndarray:
 
 def transported_error(model: dy.Model, rmap, psi, residuals: FrameResiduals, times, histories) -> np.ndarray:
     """|e(t_j)| [F] (m) at times [F] (s) of the error-transport equation M e'' + K e = r(t) in
-    W = [Phi, psi], K the stiffness of `_rest_stiffness` with the given (bond, contact) histories,
+    W = [Phi, psi], K the stiffness of `stiffness_form` with the given (bond, contact) histories,
     r the residuals (`FrameResiduals`) at those times, linear in time in between. With rotations the
     equation runs on all 6N DOFs and |e| is that of the displacements (the 3N rows Eq. 24 measures)."""
     w = np.concatenate([_host_basis(rmap), np.asarray(psi)], axis=1)
-    kw = _stiffness_columns(model, w.T, histories) @ w
+    kw = stiffness_form(model, w, histories)
     mw = w.T @ (np.asarray(model.dof_masses())[:, None] * w)
     w2, v = scipy.linalg.eigh(0.5 * (kw + kw.T), mw)  # v^T mw v = I
     # R Phi = F Phi - C (Phi^T M Phi) = 0: the Galerkin residual has no component along the basis,
