@@ -18,7 +18,8 @@ hyper-reduction off) from a base config, changing one thing at a time:
 
 Prints one markdown row per (point, case) with rmse_percent, rmse_projection_percent,
 rmse_lower_bound_percent, rmse_global_percent and k, writes them to DIR/rom_accuracy.json and the
-figure DIR/rom_accuracy.png (RMSE and its two floors against modes, one panel per beam point).
+figures DIR/rom_accuracy.png (RMSE and its two floors against modes, one panel per beam point) and
+DIR/rom_accuracy_plate.png (the five predictions of each plate point).
 A beam point takes ~3 min and a plate point ~10 min on 2 CPU cores.
 """
 from __future__ import annotations
@@ -126,6 +127,29 @@ def figure(results: dict, path: Path) -> None:
     fig.savefig(path, dpi=110)
 
 
+def plate_figure(results: dict, path: Path) -> None:
+    """Per plate point, the five rom/<rho> predictions' RMSE, projection error and bound (markers
+    at each density), with the paper's Table 3 range shaded."""
+    plate = {k: {c: a for c, a in v.items() if c.startswith("rom/")} for k, v in results.items()
+             if any(c.startswith("rom/") for c in v)}
+    if not plate:
+        return
+    fig, ax = plt.subplots(figsize=(10, 4.2))
+    for x, (label, cases) in enumerate(plate.items()):
+        for k, (attr, marker, name) in enumerate((("rmse_percent", "o", "reduced run"),
+                                                  ("rmse_projection_percent", "s", "projection on its basis"),
+                                                  ("rmse_lower_bound_percent", "^", "best-basis bound"))):
+            ax.semilogy([x + 0.15 * (k - 1)] * len(cases), [a.get(attr, float("nan")) for a in cases.values()],
+                        marker, ls="", ms=4, color=f"C{k}", label=name if x == 0 else None)
+    ax.axhspan(0.7048, 0.9117, color="grey", alpha=0.25, label="paper's Table 3 (0.70-0.91 %)")
+    ax.set_xticks(range(len(plate)), list(plate), rotation=30, ha="right", fontsize=7)
+    ax.set_ylabel("% (five unseen densities)")
+    ax.legend(fontsize=7)
+    ax.set_title("Plate: Eq. 24 RMSE of rom/<rho> per point of the map (23 pooled modes unless named)", fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+
+
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--points", default="beam,plate")
@@ -158,6 +182,7 @@ def main(argv=None):
                   f"{v.get('rmse_projection_percent', float('nan')):.3g} | "
                   f"{v.get('rmse_lower_bound_percent', float('nan')):.3g} | {v.get('rmse_global_percent', float('nan')):.3g} |")
     figure(results, out / "rom_accuracy.png")
+    plate_figure(results, out / "rom_accuracy_plate.png")
     return results
 
 
