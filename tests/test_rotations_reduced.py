@@ -8,6 +8,7 @@ driven along (1, 0, 1) at 2.5 kHz, so the free spheres roll (probe |omega| ~ 1 r
 """
 import base64
 import dataclasses
+import functools
 import xml.etree.ElementTree as ET
 
 import jax
@@ -20,7 +21,7 @@ from jaxdem_pod.app import io, metrics, vtk
 from jaxdem_pod.app.config import load_config
 from jaxdem_pod.app.experiments import Context, case_result
 from jaxdem_pod.dem import cpm, dynamics as dy, energy, loads as ld, model as md, specimen as sp
-from jaxdem_pod.reduced import estimate, hyper, hyper_stretch, pod, rom
+from jaxdem_pod.reduced import adaptive, estimate, hyper, hyper_stretch, pod, rom
 from jaxdem_pod.studies import calibrate, grad as gr, sweep
 
 from conftest import BEAM_DT, sub_block
@@ -132,10 +133,59 @@ def test_hyper_reduction_with_rotations(hyper_case):
     assert rec.kinetic_energy.max() < 1.05 * plain.kinetic_energy.max()
 
 
-def test_hyper_reduced_mode_updates_refuse_rotations(cluster):
-    """Their training uses the recorded slot forces, which carry no torques: a clear error."""
-    with pytest.raises(ValueError, match="not available with rotations"):
-        hyper_stretch.HyperStretches(cluster)
+def test_recorded_slot_forces_train_like_a_replay_with_torques(block):
+    """The training set of a hyper-reduced mode update (`contributions_from_forces`, from the
+    recorded slot rows F, T_i / r_i, T_j / r_j) equals the replay's (`training_contributions`,
+    `slot_contributions` with the torques) step by step, and sums to Phi^T f; the torques' share
+    is far above round-off."""
+    model, driven, probe = block
+    basis = np.asarray(_pod(model, 100, 6).modes)
+    cmap = dy.full_map(model)
+    rec = dy.make_recorder(model.n_spheres, [probe], [driven], field_stride=1, energy=False, slot_forces=True)
+    state = dy.initial_state(model, cmap)
+    _, r, _ = dy.simulate(model, cmap, state, 40, rec)
+    assert r.slot_forces.shape == (40, model.bonds.size + model.contacts.size, 9)
+    got = hyper_stretch.contributions_from_forces(model, basis, r.slot_forces, 40)
+    ref = hyper.training_contributions(model, cmap, basis, state, 40, 1)
+    np.testing.assert_allclose(got, ref, rtol=0, atol=1e-12 * np.abs(ref).max())
+    no_torque = hyper_stretch.contributions_from_forces(model, basis, np.concatenate(
+        [r.slot_forces[:, :, :3], np.zeros_like(r.slot_forces[:, :, 3:])], axis=2), 40)
+    assert np.abs(got - no_torque).max() > 1e-6 * np.abs(ref).max()
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("rotations", [True, False])
+def test_hyper_reduced_mode_updates_follow_the_plain_ones(beam, material, rotations):
+    """Cyclic mode updates on the block (two cycles of 300 steps, 100 snapshots, 6 modes), plain and
+    hyper-reduced (ECSW 1e-3; the boundary bonds and the damage zone exact, ~100 of the 1565 bonds
+    sampled): the hyper-reduced run follows the plain one. Measured: displacements within 3.3e-2
+    (1.1e-2 without rotations) and r theta within 0.17 of their largest value, the same at ECSW
+    1e-2; up to the end of the first hyper-reduced stretch r theta is within 2e-2 of its largest value,
+    the rest comes after the first switch back, from the frozen slots' one-step catch-up
+    (`hyper_stretch._catch_up`: 10 % of the shear strain's change wrong with rotations, 4 % without)."""
+    spec = sub_block(beam, HALF)
+    fixed = sp.spheres_near_plane(spec, "y", -HALF, 7e-3)
+    driven = sp.spheres_near_plane(spec, "y", HALF, 7e-3)
+    loads = ld.LoadBuilder(spec.n_spheres).fix(fixed).sine(driven, (1.0, 0.0, 1.0), 3e-5, 2.5e3).build()
+    model, _ = md.build_model(spec, material, loads, BEAM_DT, damping=0.0, rotations=rotations)
+    probe = sp.nearest_sphere(spec, (0.0, 0.0, 0.0))
+    rec = dy.make_recorder(model.n_spheres, [probe], [driven], field_stride=10, energy=False)
+    state = dy.initial_state(model, dy.full_map(model))
+    run = functools.partial(adaptive.run_cyclic, model, state, 600, rec, cycle_steps=300, n_snapshots=100, n_modes=6)
+    plain = run()
+    stretches = hyper_stretch.HyperStretches(model, 1e-3, keep_spheres=[probe])
+    hyp = run(hyper_reduction=stretches)
+    assert len(stretches.history) == 2
+    assert all(h["sampled"] < model.bonds.size / 10 and h["residual"] <= 1e-3 for h in stretches.history)
+    n = model.n_spheres
+    f, ref = hyp.recording.fields, plain.recording.fields
+    assert f.shape == ref.shape == (60, (6 if rotations else 3) * n)
+    rel = lambda a, b: np.abs(a - b).max() / np.abs(b).max()  # noqa: E731
+    assert 0.0 < rel(f[:, :3 * n], ref[:, :3 * n]) < (5e-2 if rotations else 2e-2)
+    if rotations:
+        assert 0.0 < rel(f[:, 3 * n:], ref[:, 3 * n:]) < 0.25
+        first = hyp.recording.field_steps < 300  # the snapshots and the first hyper-reduced stretch
+        assert rel(f[first, 3 * n:], ref[first, 3 * n:]) < 2e-2
 
 
 # -- gradients ------------------------------------------------------------------------------------

@@ -96,7 +96,8 @@ class Recording:
     field_steps: np.ndarray  # [F]
     sphere_damage: np.ndarray | None = None  # [F, N] mean bond damage per sphere at the field frames
     frame_forces: np.ndarray | None = None  # [F, 3N] N: full-order internal force at the field frames (free DOFs)
-    slot_forces: np.ndarray | None = None  # [n, S, 3] N: force on sphere i of every slot (bonds, then contacts)
+    slot_forces: np.ndarray | None = None  # [n, S, 3] N: force on sphere i of every slot (bonds, then contacts);
+    # with rotations [n, S, 9]: the force, then T_i / r_i and T_j / r_j (N)
     # With rotations (fields are then [F, 6N]: u, then r theta, m):
     probe_angular_velocity: np.ndarray | None = None  # [n, P, 3] rad/s
     rotational_kinetic_energy: np.ndarray | None = None  # [n] J, included in kinetic_energy
