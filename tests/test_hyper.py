@@ -82,6 +82,30 @@ def test_nnls_fit_meets_tolerance(case):
         assert sampling.slots.size < s / 4
 
 
+def test_shared_capacity_gives_one_program_and_the_same_run(case):
+    """Sub-models of two fits (1e-2: 138 bonds, then 1e-3: 299) through one `hyper.Capacity` of
+    margin 2.5: the first sets it to 2.5x its sizes, the second fits inside (the same array shapes:
+    one compiled program); the padded sub-model runs as its own-size one to round-off; every slot
+    at weight 1 does not fit and grows it to 2.5x its own sizes."""
+    from jaxdem_pod.dem.driver import signature
+    model, rmap, probe = case["model"], case["rmap"], case["probe"]
+    coarse, fine = hyper.fit_weights(case["g"], 1e-2), hyper.fit_weights(case["g"], 1e-3)
+    shared = hyper.Capacity(margin=2.5)
+    a = shared.fit(model, rmap, coarse, [probe])
+    first = shared.value
+    assert first[0] == int(np.ceil(2.5 * np.sum(coarse.slots < model.bonds.size))) == a.model.bonds.size
+    b = shared.fit(model, rmap, fine, [probe])
+    assert shared.value == first and b.n_bonds > a.n_bonds
+    assert signature(a.model, a.cmap) == signature(b.model, b.cmap)
+    _, _, own_fields = _hyper_run(case, fine)
+    _, padded, _ = dy.simulate(b.model, b.cmap, dy.initial_state(b.model, b.cmap), N_STEPS, b.recorder(case["rec"]))
+    np.testing.assert_allclose(hyper.full_fields(model, rmap, b, padded), own_fields,
+                               rtol=0, atol=1e-12 * np.abs(case["plain"].fields).max())
+    every = hyper.fit_weights(case["g"], 0.0)
+    shared.fit(model, rmap, every, [probe])
+    assert shared.value[0] == int(np.ceil(2.5 * model.bonds.size)) > first[0]
+
+
 def test_sparse_nnls_matches_scipy_optimum(rng):
     """Run to the end (tolerance 0) it is Lawson-Hanson: the optimum of scipy's nnls; with b in the
     cone of a few columns it stops at the tolerance."""

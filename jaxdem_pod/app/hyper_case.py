@@ -25,8 +25,8 @@ HYPER_CHUNK_FACTOR = 10
 
 def run_hyper_reduced(ctx: Context, name: str, model: dy.Model, probe: int, recorder: Callable[[int], dy.Recorder],
                       basis: pod.Basis, full=None, plain=None, *, n_steps: int, field_stride: int,
-                      training_steps: int, k: int | None = None, offline_s: float = 0.0
-                      ) -> "io.CaseResult":  # noqa: F821
+                      training_steps: int, k: int | None = None, offline_s: float = 0.0,
+                      capacity: hyper.Capacity | None = None) -> "io.CaseResult":  # noqa: F821
     """Undamped hyper-reduced run of `model` in `basis`: the plain reduced model with the force
     replaced by a weighted sum over sampled bonds (reduced.hyper), integrated by the same scan.
 
@@ -40,6 +40,8 @@ def run_hyper_reduced(ctx: Context, name: str, model: dy.Model, probe: int, reco
     snapshot runs and SVD), s; the stored offline_time_s adds the stable step, the training
     replay and the fit. The error estimate builds on `plain`'s (`hyper_estimated_error`); without
     a plain case the case has none (the sub-model never assembles the full-order force).
+    capacity: shared by the hyper-reduced cases of one run (`hyper.Capacity`), so that their
+    sub-models compile once; None: the sub-model at its own size.
     """
     cfg = ctx.config
     t_step = time.perf_counter()
@@ -55,7 +57,8 @@ def run_hyper_reduced(ctx: Context, name: str, model: dy.Model, probe: int, reco
     t1 = time.perf_counter()
     sampling = hyper.fit_weights(g, cfg.hyper_reduction.tolerance)
     t2 = time.perf_counter()
-    sub = hyper.sub_model(model, rmap, sampling, [probe])
+    sub = hyper.sub_model(model, rmap, sampling, [probe]) if capacity is None else capacity.fit(model, rmap, sampling,
+                                                                                               [probe])
     n_int = n_steps // k
     _, rec, timings = ctx.simulate(name, sub.model, sub.cmap, dy.initial_state(sub.model, sub.cmap), n_int,
                                    sub.recorder(recorder(field_stride // k)), k=k, chunk_factor=HYPER_CHUNK_FACTOR)

@@ -29,7 +29,7 @@ import numpy as np
 
 from ..dem import dynamics as dy
 from ..dem import model as md
-from ..reduced import estimate, pod, rom
+from ..reduced import estimate, hyper, pod, rom
 from ..studies import sweep
 from . import hyper_case, metrics, plots, report
 from .estimates import estimated_error
@@ -201,6 +201,9 @@ def run(ctx: Context) -> str:
         # the plain reduced run over the whole horizon), in the pooled basis cut to hr.modes, at
         # the rom batch's step so that the two compare step for step.
         basis = pooled.truncate(min(hr.modes, pooled.n_modes))
+        # One capacity for the five sub-models, so one compiled program: compiled per density they
+        # took ~2 s each, 10 s together against the five full runs' 19-24 s (NOTES.md, issue 17).
+        capacity = hyper.Capacity()
         for d, model in zip(pred_d, sweep.material_batch(p.model, density=pred_d)):
             n, rom_case = f"hrom/{rho_name(d)}", preds.get(f"rom/{rho_name(d)}")
 
@@ -210,7 +213,7 @@ def run(ctx: Context) -> str:
                     ctx, n, model, p.setup.probe, p.recorder, basis, truth.get(f"full/{rho_name(d)}"), rom_case,
                     n_steps=p.steps, field_stride=p.stride, training_steps=p.steps,
                     k=None if rom_case is None else rom_case.attrs["k"],
-                    offline_s=p.timings.get("svd (pooled)", 0.0) / len(pred_d))
+                    offline_s=p.timings.get("svd (pooled)", 0.0) / len(pred_d), capacity=capacity)
                 res.attrs["density"] = float(d)
                 p._time("hrom", _time.perf_counter() - t0)
                 return res

@@ -344,7 +344,8 @@ def sub_model(model: dy.Model, rmap: ReducedMap, sampling: Sampling, keep_sphere
     # Full reduced mass: only the force is hyper-reduced, so the kinetic energy and the stable
     # step are exactly those of the plain reduced model.
     basis = padded(phi, 0.0)
-    cmap = rom.with_slots(sub, jnp.asarray(basis), padded(np.asarray(rmap.u_ref), 0.0), rmap.mass, rmap.mass_inv)
+    cmap = rom.with_slots(sub, jnp.asarray(basis), padded(np.asarray(rmap.u_ref), 0.0), rmap.mass, rmap.mass_inv,
+                          every_edge=capacity is not None)
     observed = np.flatnonzero(np.asarray(sub.free))
     recover = np.linalg.pinv(basis[observed])
     # The m pivoted DOFs alone determine q too (Phi's rows there are its best-conditioned m x m block).
@@ -354,6 +355,24 @@ def sub_model(model: dy.Model, rmap: ReducedMap, sampling: Sampling, keep_sphere
     return SubModel(model=sub, cmap=cmap, spheres=spheres, observed=observed, recover=recover,
                     bonds_kept=bonds_keep, contacts_kept=cont_keep, key_dofs=key_dofs,
                     key_recover=np.linalg.inv(phi[key_full]))
+
+
+class Capacity:
+    """Slot and sphere capacities shared by the sub-models of one run (`sub_model`'s capacity):
+    sub-models of equal capacities share one compiled program (the plate's five densities, the
+    stretches of an adaptive run). `fit` grows them to `margin` times a sub-model's own sizes when
+    it does not fit (a new program then), and keeps them otherwise."""
+
+    def __init__(self, margin: float = 1.3):
+        self.margin = float(margin)
+        self.value: tuple[int, int, int] | None = None
+
+    def fit(self, model: dy.Model, rmap: ReducedMap, sampling: Sampling, keep_spheres=()) -> SubModel:
+        need = sub_model(model, rmap, sampling, keep_spheres)
+        size = (need.n_bonds, max(1, need.n_contacts), int(need.spheres.size))
+        if self.value is None or any(s > c for s, c in zip(size, self.value)):
+            self.value = tuple(int(np.ceil(self.margin * s)) for s in size)
+        return sub_model(model, rmap, sampling, keep_spheres, self.value)
 
 
 def full_fields(model: dy.Model, rmap: ReducedMap, sub: SubModel, recording: dy.Recording) -> np.ndarray:

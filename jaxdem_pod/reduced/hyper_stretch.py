@@ -90,9 +90,9 @@ class HyperStretches:
     def __init__(self, model: dy.Model, tolerance: float = 1e-2, *, frames: int = 20, zone: float = 0.8,
                  keep_spheres=(), margin: float = 1.3):
         self.model, self.tolerance, self.frames, self.zone = model, float(tolerance), int(frames), float(zone)
-        self.keep_spheres, self.margin = np.asarray(keep_spheres, np.int64), float(margin)
+        self.keep_spheres = np.asarray(keep_spheres, np.int64)
         self.sampling: hyper.Sampling | None = None
-        self.capacity: tuple[int, int, int] | None = None
+        self.capacity = hyper.Capacity(margin)
         self.pending = np.zeros(model.bonds.size, bool)  # bonds whose damage grew unseen
         i, j = np.asarray(model.bonds.i), np.asarray(model.bonds.j)
         fixed = ~np.asarray(model.free).reshape(-1, 3).all(axis=1)
@@ -140,11 +140,7 @@ class HyperStretches:
                        frozen_damage=(float(omega.sum()), float(omega.max(initial=0.0)), float(live.sum())))
 
     def _sub_model(self, rmap: ReducedMap) -> hyper.SubModel:
-        need = hyper.sub_model(self.model, rmap, self.sampling, self.keep_spheres)
-        size = (need.n_bonds, max(1, need.n_contacts), need.spheres.size)
-        if self.capacity is None or any(s > c for s, c in zip(size, self.capacity)):
-            self.capacity = tuple(int(np.ceil(self.margin * s)) for s in size)
-        return hyper.sub_model(self.model, rmap, self.sampling, self.keep_spheres, self.capacity)
+        return self.capacity.fit(self.model, rmap, self.sampling, self.keep_spheres)
 
     def damage_rows(self, stretch: Stretch, rows) -> np.ndarray:
         """The recorder's damage rows [n, 3] of a stretch (mean and max over the sub-model's bond

@@ -67,14 +67,18 @@ def slot_differences(basis, slots) -> jax.Array:
     return phi[slots.j] - phi[slots.i]
 
 
-def slot_basis(model: dy.Model, basis, u_ref, slots) -> SlotBasis:
-    """The `SlotBasis` of `slots` (the model's bonds or contacts) in basis [3N, m] about u_ref [3N]."""
+def slot_basis(model: dy.Model, basis, u_ref, slots, every_edge: bool = False) -> SlotBasis:
+    """The `SlotBasis` of `slots` (the model's bonds or contacts) in basis [3N, m] about u_ref [3N].
+    every_edge: every slot takes the prescribed part (zero where neither end is prescribed), so
+    that the table's shapes depend on the slot count alone (padded sub-models share a program)."""
     n = model.n_spheres
     ur = jnp.where(model.free, jnp.asarray(u_ref), 0.0).reshape(n, 3)
     try:
         prescribed = ~np.asarray(model.free).reshape(n, 3).all(axis=1)
         edge = np.flatnonzero(prescribed[np.asarray(slots.i)] | prescribed[np.asarray(slots.j)])
     except jax.errors.TracerArrayConversionError:  # traced: every slot takes the prescribed part
+        every_edge = True
+    if every_edge:
         edge = np.arange(slots.size)
     diff = jnp.transpose(slot_differences(basis, slots), (2, 1, 0))  # [m, 3, S]
     return SlotBasis(diff=diff.reshape(diff.shape[0], -1), ref=(ur[slots.j] - ur[slots.i]).T,
@@ -179,18 +183,19 @@ def reduced_map(model: dy.Model, basis: Basis | jax.Array, u_ref=None) -> Reduce
     return with_slots(model, phi, u_ref, mass, jnp.linalg.inv(mass))
 
 
-def with_slots(model: dy.Model, basis, u_ref, mass, mass_inv) -> ReducedMap:
+def with_slots(model: dy.Model, basis, u_ref, mass, mass_inv, every_edge: bool = False) -> ReducedMap:
     """The ReducedMap of basis [3N, m] and u_ref [3N] (m) on `model`'s slots, with the given
     reduced mass [m, m] (kg) and its inverse; per-slot tables when they are small enough
-    (`SLOT_TABLE_SIZE`) and the spheres do not rotate (the tables carry no spin terms)."""
+    (`SLOT_TABLE_SIZE`) and the spheres do not rotate (the tables carry no spin terms);
+    every_edge: as in `slot_basis`."""
     basis, u_ref = jnp.asarray(basis), jnp.asarray(u_ref)
     cmap = ReducedMap(basis_t=basis.T, u_ref=u_ref, mass=mass, mass_inv=mass_inv, dof_mass=model.dof_masses())
     contacts = model.contacts if model.contacts.live else dataclasses.replace(
         model.contacts, i=model.contacts.i[:0], j=model.contacts.j[:0])
     if model.rotations or basis.shape[1] * (model.bonds.size + contacts.size) > SLOT_TABLE_SIZE:
         return cmap
-    return dataclasses.replace(cmap, bonds=slot_basis(model, basis, u_ref, model.bonds),
-                               contacts=slot_basis(model, basis, u_ref, contacts))
+    return dataclasses.replace(cmap, bonds=slot_basis(model, basis, u_ref, model.bonds, every_edge),
+                               contacts=slot_basis(model, basis, u_ref, contacts, every_edge))
 
 
 def _force_at(model, state: dy.State, u, v, dt):
