@@ -202,8 +202,10 @@ def run(ctx: Context) -> str:
         # the rom batch's step so that the two compare step for step.
         basis = pooled.truncate(min(hr.modes, pooled.n_modes))
         # One capacity for the five sub-models, so one compiled program: compiled per density they
-        # took ~2 s each, 10 s together against the five full runs' 19-24 s (NOTES.md, issue 17).
-        capacity = hyper.Capacity()
+        # took ~2 s each, 10 s together against the five full runs' 17-24 s (NOTES.md, issue 17).
+        # The padding costs per step (1.3x the slots: 1.35x), so it stays a tenth above the first
+        # density's sampling; a density that outgrows it compiles a program of its own.
+        capacity = hyper.Capacity(margin=1.1)
         for d, model in zip(pred_d, sweep.material_batch(p.model, density=pred_d)):
             n, rom_case = f"hrom/{rho_name(d)}", preds.get(f"rom/{rho_name(d)}")
 

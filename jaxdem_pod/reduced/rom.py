@@ -50,6 +50,9 @@ class SlotBasis:
         """(w, dv, None) of every slot (`dem.assembly.SlotMotion`); pu, pv: [N, 3] prescribed displacement
         (m) and velocity (m/s), zero on free DOFs."""
         r = (jnp.stack([q, qdot]) @ self.diff).reshape(2, 3, -1)
+        if self.edge.shape[0] == self.ref.shape[1]:  # every slot (`slot_basis(every_edge=True)`): no scatter
+            w = r[0] + self.ref + (pu[slots.j] - pu[slots.i]).T
+            return tuple(w), tuple(r[1] + (pv[slots.j] - pv[slots.i]).T), None
         i, j = slots.i[self.edge], slots.j[self.edge]
         w = (r[0] + self.ref).at[:, self.edge].add((pu[j] - pu[i]).T)
         dv = r[1].at[:, self.edge].add((pv[j] - pv[i]).T)
