@@ -109,6 +109,14 @@ def group_force(model, groups, out_b: sl.SlotOutputs, out_c: sl.SlotOutputs) -> 
     return sum((groups[:, s.i] - groups[:, s.j]) @ sl.stack3(f) for s, f in parts)
 
 
+def slot_rows(out: sl.SlotOutputs, rotations: bool) -> jax.Array:
+    """[S, 3] a slot's force on sphere i (N); with rotations [S, 9]: the force, then T_i / r_i and
+    T_j / r_j (N). The row layout of `Recording.slot_forces` and of the slots' tangents."""
+    if not rotations:
+        return sl.stack3(out.force)
+    return jnp.concatenate([sl.stack3(out.force)] + [sl.stack3(t) for t in out.torque], axis=1)
+
+
 def inert_outputs(slots: sl.Slots, rotations: bool = False) -> sl.SlotOutputs:
     z = jnp.zeros(slots.size)
     f = jnp.zeros(slots.size, bool)

@@ -258,10 +258,7 @@ def leapfrog_step(model: Model, cmap, recorder: Recorder, k: int, state: State, 
     if model.rotations:
         rec.update(_rotation_records(model, cmap, rows, on_step, vp_on))
     if recorder.slot_forces:
-        # With rotations each slot's row carries its T_i / r_i and T_j / r_j after the force.
-        rows_of = lambda o: jnp.concatenate([sl.stack3(o.force)] + [sl.stack3(t) for t in o.torque], axis=1) \
-            if model.rotations else sl.stack3(o.force)  # noqa: E731
-        rec["slot_forces"] = jnp.concatenate([rows_of(out_b), rows_of(out_c)])
+        rec["slot_forces"] = jnp.concatenate([asm.slot_rows(o, model.rotations) for o in (out_b, out_c)])
     if recorder.frame_forces and frame:
         rec["frame_force"] = frame_force(model, out_b, out_c)
     if recorder.energy:

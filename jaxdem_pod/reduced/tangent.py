@@ -31,15 +31,9 @@ def rest_histories(model: dy.Model):
     return state.bonds, state.contacts
 
 
-def _slot_outputs(out, rotations: bool) -> jax.Array:
-    """[S, O]: a slot's force on sphere i (N), and with rotations its T_i / r_i, T_j / r_j (N)."""
-    parts = [sl.stack3(out.force)] + ([sl.stack3(t) for t in out.torque] if rotations else [])
-    return jnp.concatenate(parts, axis=1)
-
-
 @jax.jit
 def _slot_jacobians(model, histories):
-    """(J_b [S_b, O, P], J_c [S_c, O, P]) (N/m): each slot's outputs (`_slot_outputs`) per unit of
+    """(J_b [S_b, O, P], J_c [S_c, O, P]) (N/m): each slot's outputs (`assembly.slot_rows`) per unit of
     its inputs p, at zero displacement with the given (bond, contact) histories: the relative
     displacement w = u_j - u_i (x, y, z), and with rotations r theta of sphere i, then of sphere j.
     Increments are applied as one step of model.dt would apply them (w + d with dv + d / dt, a
@@ -54,7 +48,7 @@ def _slot_jacobians(model, histories):
 
     def outputs(mb, mc):
         _, _, outs = asm.slot_law(model, mb, mc, dt, state.bonds, state.contacts, state.n)
-        return tuple(_slot_outputs(o, model.rotations) for o in outs)
+        return tuple(asm.slot_rows(o, model.rotations) for o in outs)
 
     def unit(motion, p):
         """The tangent of a motion for a unit of input p on every slot."""
@@ -76,12 +70,6 @@ def _slot_jacobians(model, histories):
     return tuple(jnp.transpose(c, (1, 2, 0)) for c in columns)
 
 
-def _live_slots(model, jacobians):
-    """[(slots, J on the host)] of the bonds, and of the contacts while any contact slot is live."""
-    parts = [(model.bonds, jacobians[0])] + ([(model.contacts, jacobians[1])] if model.contacts.live else [])
-    return [(slots, np.asarray(jac)) for slots, jac in parts]
-
-
 def _output_signs(rotations: bool) -> np.ndarray:
     """[P]: the sign that maps a slot's outputs onto its inputs' DOFs. Its force F is +F on sphere i
     and -F on j, minus the tangent of its input w = u_j - u_i; T_i / r_i and T_j / r_j act on the
@@ -90,27 +78,34 @@ def _output_signs(rotations: bool) -> np.ndarray:
     return np.array([-1.0] * 3 + ([1.0] * 6 if rotations else []))
 
 
+def _slot_stiffnesses(model, histories):
+    """[(slots, k_e [S, P, P] on the host)]: each slot's stiffness in its inputs, -diag(signs) J_e
+    (`_output_signs`), N/m; the bonds, and the contacts while any contact slot is live."""
+    jacobians = _slot_jacobians(model, histories)
+    signs = _output_signs(model.rotations)[None, :, None]
+    parts = [(model.bonds, jacobians[0])] + ([(model.contacts, jacobians[1])] if model.contacts.live else [])
+    return [(slots, -signs * np.asarray(jac)) for slots, jac in parts]
+
+
 def stiffness_form(model, w, histories) -> np.ndarray:
     """W^T K W [C, C] (N/m times the square of w's unit) for w [nd, C], K the tangent stiffness
     of the free DOFs at zero displacement with the given (bond, contact) histories (damage kappa,
     shear; `rest_histories`: the bonds as built; a damaged run's: its secant stiffness), the
     linearisation of `rom.stiffness_operator` (prescribed DOFs held). Summed slot by slot from the
-    slots' Jacobians: sum_e (B_e W)^T (-diag(signs) J_e) (B_e W), B_e W the columns' slot inputs
-    (`_output_signs`); K W itself is never formed."""
+    slots' stiffnesses: sum_e (B_e W)^T k_e (B_e W), B_e W the columns' slot inputs
+    (`_slot_stiffnesses`); K W itself is never formed."""
     n = model.n_spheres
     w = np.where(np.asarray(model.free)[:, None], np.asarray(w, float), 0.0)
     c = w.shape[1]
     wu = w[: 3 * n].reshape(n, 3, c)
     wr = w[3 * n:].reshape(n, 3, c) if model.rotations else None
-    signs = _output_signs(model.rotations)
     form = np.zeros((c, c))
-    for slots, jac in _live_slots(model, _slot_jacobians(model, histories)):
+    for slots, k in _slot_stiffnesses(model, histories):
         i, j = np.asarray(slots.i), np.asarray(slots.j)
         d = wu[j] - wu[i]
         if wr is not None:
             d = np.concatenate([d, wr[i], wr[j]], axis=1)
-        kd = np.matmul(-signs[None, :, None] * jac, d)  # the slot's stiffness in its inputs, times d
-        form += d.reshape(-1, c).T @ kd.reshape(-1, c)
+        form += d.reshape(-1, c).T @ np.matmul(k, d).reshape(-1, c)
     return form
 
 
@@ -120,14 +115,12 @@ def block_jacobi(model: dy.Model) -> jax.Array:
     generalised rotations r theta (DOF 3N + k). Prescribed DOFs get a zero inverse (no error there).
 
     K is the tangent of `rom.stiffness_operator` (the increment applied as one step would be), its
-    diagonal blocks summed from the slots' own tangents (`_slot_jacobians`, `stiffness_form`): each
+    diagonal blocks summed from the slots' own stiffnesses (`_slot_stiffnesses`): each
     slot adds its stiffness in w = u_j - u_i to the translation blocks of both its spheres and its
     stiffness in r theta_i (r theta_j) to the rotation block of sphere i (j)."""
     n = model.n_spheres
     kb = np.zeros(((2 if model.rotations else 1) * n, 3, 3))
-    signs = _output_signs(model.rotations)
-    for slots, jac in _live_slots(model, _slot_jacobians(model, rest_histories(model))):
-        k = -signs[None, :, None] * jac  # the slot's stiffness in its inputs (`stiffness_form`)
+    for slots, k in _slot_stiffnesses(model, rest_histories(model)):
         i, j = np.asarray(slots.i), np.asarray(slots.j)
         np.add.at(kb, i, k[:, :3, :3])  # w = u_j - u_i: the same block at both ends
         np.add.at(kb, j, k[:, :3, :3])
